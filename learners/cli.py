@@ -38,7 +38,10 @@ def register_commands(app: typer.Typer) -> None:
     def train(
         learner: Annotated[str, typer.Argument(help="Learner name (see `ma-offline learners`).")],
         dataset_id: Annotated[str, typer.Argument(help="Dataset ID, e.g. cliffnav/random-1000-v0.")],
-        out: Annotated[Path, typer.Option(help="Run folder: config.json, progress.csv, checkpoint.pt.")] = Path("runs/latest"),
+        out: Annotated[
+            Optional[Path],  # noqa: UP045
+            typer.Option(help="Run folder: config.json, progress.csv, checkpoint.pt (default: runs/LEARNER/DATASET/seedS[-SETTINGS])."),
+        ] = None,
         preset: Annotated[
             Optional[str],  # noqa: UP045
             typer.Option(
@@ -85,6 +88,7 @@ def register_commands(app: typer.Typer) -> None:
             console.print(f"[bold red]error:[/] {err}")
             raise typer.Exit(1) from None
         run_config = {"preset": settings["preset"], "hyperparameters": settings["hyperparameters"]}
+        out = out if out is not None else default_run_dir(learner, dataset.dataset_id, seed, settings)
         history = learners.train(
             model, dataset, config, learner_name=learner, out_dir=out, resume=resume, progress=True, run_config=run_config
         )
@@ -160,7 +164,27 @@ def register_commands(app: typer.Typer) -> None:
 
 
 CONFIG_FILE_KEYS = {"preset", "train", "hyperparameters"}
-RUN_RECORD_KEYS = {"learner", "dataset", "learner_config"}  # written into config.json by a run; ignored when read back
+# written into config.json by a run; ignored when read back
+RUN_RECORD_KEYS = {"learner", "dataset", "learner_config", "run_identity", "extended_from_steps", "label"}
+
+
+def default_run_dir(learner: str, dataset_id: str, seed: int, settings: dict) -> Path:
+    """A folder of its own for every distinct command: learner, dataset (with its seed variant), seed, and settings.
+
+    The step count is left out on purpose: a larger --steps extends the run in
+    the same folder. Any other setting given (preset, hyperparameters, batch
+    size) adds a short hash of them, so two commands never share a folder.
+    """
+    import hashlib
+
+    from learners.experiments.runs import slug
+
+    train = {k: v for k, v in settings["train"].items() if k != "steps"}
+    given = {"preset": settings["preset"], "hyperparameters": settings["hyperparameters"], "train": train}
+    name = f"seed{seed}"
+    if settings["preset"] or settings["hyperparameters"] or train:
+        name += "-" + hashlib.sha256(json.dumps(given, sort_keys=True).encode()).hexdigest()[:8]
+    return Path("runs") / slug(learner) / slug(dataset_id) / name
 
 
 def resolve_run_settings(preset: str | None, config_file: Path | None, hyper: str | None, train_flags: dict[str, int]) -> dict:

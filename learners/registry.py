@@ -27,6 +27,10 @@ from learners.interface import LearnerSpec
 ENTRY_POINT_GROUP = "ma_offline_envs.learners"
 
 
+class LearnerOptionError(TypeError, ValueError):
+    """A learner asked for with options it does not take: a TypeError as Python has it, a bad value for the CLI."""
+
+
 def _by_action_space(discrete: str | None, continuous: str | None) -> Callable[..., Any]:
     """A factory that picks the discrete-action or the continuous-action class from the spec's action spaces."""
 
@@ -36,9 +40,9 @@ def _by_action_space(discrete: str | None, continuous: str | None) -> Callable[.
         if target is None:
             have = ", ".join(sorted(k.__name__ for k in kinds))
             offers = " and ".join(kind for kind, t in (("Discrete", discrete), ("Box", continuous)) if t)
-            raise TypeError(f"this learner is built for {offers} actions (all agents alike); this task has {have}")
+            raise LearnerOptionError(f"this learner is built for {offers} actions (all agents alike); this task has {have}")
         if target == discrete and "preset" in hyperparameters:
-            raise TypeError(
+            raise LearnerOptionError(
                 "presets are for the continuous-action learners; the discrete ones take their defaults and named hyperparameters"
             )
         return _load(target)(spec, seed=seed, **hyperparameters)

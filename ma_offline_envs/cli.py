@@ -2,28 +2,49 @@
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 from typing import Annotated, Optional
 
 import numpy as np
 import typer
 from rich.console import Console
+from rich.markup import escape
 from rich.table import Table
+from typer.core import TyperGroup
 
 import ma_offline_envs
 from ma_offline_envs.data.card import behavior_rows, card_rows
 from ma_offline_envs.data.errors import DatasetError
 
-app = typer.Typer(help="Offline multi-agent RL environments and datasets.", no_args_is_help=True, add_completion=False)
 console = Console()
 errors = Console(stderr=True)
+DEBUG_VARIABLE = "MA_OFFLINE_DEBUG"  # set it to 1 to see the traceback behind an error line
+
+
+class OneLineErrors(TyperGroup):
+    """Every expected failure of a command (the project's errors, bad values, OS errors) as one `error:` line, exit code 1.
+
+    The project's errors subclass ValueError (datasets, checkpoints, runs) or KeyError (unknown names).
+    """
+
+    def invoke(self, ctx):  # noqa: ANN001, ANN201 - click's signature
+        try:
+            return super().invoke(ctx)
+        except (ValueError, KeyError, OSError) as err:
+            if os.environ.get(DEBUG_VARIABLE):
+                raise
+            fail(str(err.args[0]) if isinstance(err, KeyError) and err.args else str(err))
+
+
+app = typer.Typer(cls=OneLineErrors, help="Offline multi-agent RL environments and datasets.", no_args_is_help=True, add_completion=False)
 
 SeedOption = Annotated[Optional[int], typer.Option(help="Build or load the recipe's variant for this dataset seed.")]  # noqa: UP045
 RootOption = Annotated[Optional[Path], typer.Option(help="Minari datasets folder (default: $MINARI_DATASETS_PATH or ~/.minari/datasets).")]  # noqa: UP045
 
 
 def fail(message: str, code: int = 1) -> None:
-    errors.print(f"[bold red]error:[/] {message}")
+    errors.print(f"[bold red]error:[/] {escape(message)}", soft_wrap=True)
     raise typer.Exit(code)
 
 
@@ -58,11 +79,7 @@ def show(
     build: Annotated[bool, typer.Option(help="Build a known dataset that is not on disk yet.")] = True,
 ) -> None:
     """Show a dataset's card (building a known dataset first if needed)."""
-    try:
-        dataset = ma_offline_envs.load_dataset(dataset_id, seed=seed, root=root, build=build)
-    except (DatasetError, ValueError) as err:
-        fail(str(err))
-    console.print(card(dataset))
+    console.print(card(ma_offline_envs.load_dataset(dataset_id, seed=seed, root=root, build=build)))
 
 
 @app.command()
@@ -75,21 +92,42 @@ def build(
     """Build datasets from their recipes (kept if already on disk, unless --force)."""
     for dataset_id in dataset_ids:
         for s in seed or [None]:
-            try:
-                path = ma_offline_envs.build_dataset(dataset_id, seed=s, root=root, force=force)
-            except (DatasetError, ValueError) as err:
-                fail(str(err))
+            path = ma_offline_envs.build_dataset(dataset_id, seed=s, root=root, force=force)
             console.print(f"[green]ready[/] {path}")
 
 
 @app.command()
 def delete(dataset_id: str, root: RootOption = None) -> None:
-    """Delete a local dataset."""
-    try:
-        ma_offline_envs.delete_dataset(dataset_id, root)
-    except DatasetError as err:
-        fail(str(err))
+    """Delete a local dataset (only ever a folder inside the datasets root)."""
+    ma_offline_envs.delete_dataset(dataset_id, root)
     console.print(f"deleted {dataset_id}")
+
+
+@app.command()
+def doctor(
+    root: RootOption = None,
+    clean: Annotated[bool, typer.Option(help="Remove what killed builds left behind (else only report it).")] = True,
+) -> None:
+    """Verify every local dataset (format, manifest, sha256) and clean up after killed builds; exit 1 if any fails."""
+    from ma_offline_envs.data import storage
+    from ma_offline_envs.data.api import local_dataset_ids
+
+    for leftover in storage.stale_staging(root, remove=clean):
+        console.print(f"{'removed' if clean else 'found'} the staging folder of a killed build: {leftover}")
+    table = Table(title=f"local datasets in {storage.datasets_root(root)}")
+    for column in ("ID", "check"):
+        table.add_column(column, overflow="fold")
+    failed = 0
+    for dataset_id in local_dataset_ids(root):
+        try:
+            storage.check_dataset(dataset_id, root)
+            table.add_row(dataset_id, "[green]ok[/]")
+        except DatasetError as err:
+            failed += 1
+            table.add_row(dataset_id, f"[red]{escape(str(err))}[/]")
+    console.print(table)
+    if failed:
+        fail(f"{failed} dataset(s) failed their checks; rebuild them with `ma-offline build ID --force`")
 
 
 @app.command()
@@ -142,11 +180,11 @@ def render(
     """Replay a dataset episode in its environment and save the pictures."""
     from ma_offline_envs.replay import replay_episode, save_filmstrip, save_gif
 
+    dataset = ma_offline_envs.load_dataset(dataset_id, seed=seed, root=root)
+    index = _pick_episode(dataset, pick) if episode is None else episode
     try:
-        dataset = ma_offline_envs.load_dataset(dataset_id, seed=seed, root=root)
-        index = _pick_episode(dataset, pick) if episode is None else episode
         chosen = dataset.episode(index)
-    except (DatasetError, ValueError, IndexError) as err:
+    except IndexError as err:
         fail(str(err))
     frames = replay_episode(dataset, chosen)
     saver = save_gif if out.suffix.lower() == ".gif" else save_filmstrip

@@ -1,31 +1,54 @@
-"""Checkpoints: torch.save of plain state (tensors, numbers, dicts), loaded with weights_only=True.
+"""Checkpoints: torch.save of plain state (tensors, numbers, dicts), loaded with weights_only=True and checksummed.
 
-Nothing is unpickled beyond what `weights_only` allows, writes are atomic (a
-temporary file renamed into place), and a corrupted or mismatched file is a
-`CheckpointError` that says which file and why.
+Nothing is unpickled beyond what `weights_only` allows. The file holds the
+serialized state as a byte tensor next to its sha256, so a flipped byte is a
+`CheckpointError` on load rather than silently different weights. Writes are
+atomic (a temporary file with a name unique to the writing process, renamed
+into place), and a corrupted or mismatched file is a `CheckpointError` that
+says which file and why.
 """
 
 from __future__ import annotations
 
+import hashlib
+import io
 import os
+import uuid
 from pathlib import Path
 from typing import Any
 
 import torch
 
-FORMAT = "ma-offline-learner-checkpoint/1"
+FORMAT = "ma-offline-learner-checkpoint/2"  # 2: the state is checksummed
 
 
 class CheckpointError(ValueError):
     """A checkpoint cannot be read or does not fit the learner."""
 
 
+def unique_temporary(path: Path) -> Path:
+    """A sibling of `path` no other writer uses (process id and a random token), renamed into place when complete."""
+    return path.with_name(f".{path.name}.{os.getpid()}.{uuid.uuid4().hex[:8]}.tmp")
+
+
 def save_checkpoint(path: str | os.PathLike, learner_name: str, state: dict[str, Any]) -> Path:
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + ".tmp")
-    torch.save({"format": FORMAT, "learner": learner_name, "state": state}, tmp)
-    os.replace(tmp, path)
+    buffer = io.BytesIO()
+    torch.save(state, buffer)
+    blob = buffer.getbuffer()
+    payload = {
+        "format": FORMAT,
+        "learner": learner_name,
+        "sha256": hashlib.sha256(blob).hexdigest(),
+        "state": torch.frombuffer(blob, dtype=torch.uint8) if len(blob) else torch.empty(0, dtype=torch.uint8),
+    }
+    tmp = unique_temporary(path)
+    try:
+        torch.save(payload, tmp)
+        os.replace(tmp, path)
+    finally:
+        tmp.unlink(missing_ok=True)
     return path
 
 
@@ -33,15 +56,25 @@ def load_checkpoint(path: str | os.PathLike, learner_name: str) -> dict[str, Any
     path = Path(path)
     if not path.is_file():
         raise CheckpointError(f"no checkpoint at {path}")
+    retrain = "delete it (or train with --no-resume) to start the run again"
     try:
         payload = torch.load(path, map_location="cpu", weights_only=True)
     except Exception as err:  # torch raises several types for damaged files
-        raise CheckpointError(f"{path} is not a readable checkpoint (truncated or corrupted?): {err}") from None
+        raise CheckpointError(f"{path} is not a readable checkpoint (truncated or corrupted?): {err}; {retrain}") from None
     if not isinstance(payload, dict) or payload.get("format") != FORMAT:
-        raise CheckpointError(f"{path} is not a learner checkpoint of this project")
+        raise CheckpointError(f"{path} is not a learner checkpoint of this version of the project; {retrain}")
     if payload.get("learner") != learner_name:
         raise CheckpointError(f"{path} holds a {payload.get('learner')!r} learner, not {learner_name!r}")
-    return payload["state"]
+    blob = payload.get("state")
+    if not isinstance(blob, torch.Tensor) or blob.dtype != torch.uint8:
+        raise CheckpointError(f"{path} is not a learner checkpoint of this version of the project; {retrain}")
+    data = blob.numpy().tobytes()
+    if hashlib.sha256(data).hexdigest() != payload.get("sha256"):
+        raise CheckpointError(f"{path} fails its sha256 checksum (modified or corrupted); {retrain}")
+    try:
+        return torch.load(io.BytesIO(data), map_location="cpu", weights_only=True)
+    except Exception as err:
+        raise CheckpointError(f"{path} holds an unreadable state: {err}; {retrain}") from None
 
 
 def load_modules(modules: dict[str, torch.nn.Module | torch.optim.Optimizer], state: dict[str, Any], source: str = "checkpoint") -> None:

@@ -4,25 +4,42 @@ Resuming from a checkpoint gives the same results as an uninterrupted run: the
 checkpoint holds the learner's full state (networks, optimizers, generators),
 the batch sampler's generator and the history logged so far, and is written
 atomically after every evaluation.
+
+A run folder knows what it is: its checkpoint records the run's identity
+(learner, hyperparameters, dataset ID and sha256, dataset seed, training seed,
+batch size) and its target step count, and a resume proceeds only when they
+match; a larger `steps` extends the run (and says so), a smaller one is an
+error. One process at a time trains in a folder (a lock the kernel releases
+when the process dies).
 """
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import json
 import os
+import sys
+from collections.abc import Iterator
 from dataclasses import asdict, dataclass, is_dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from learners.common.checkpoint import load_checkpoint, save_checkpoint
+from learners.common.checkpoint import CheckpointError, load_checkpoint, save_checkpoint, unique_temporary
 from learners.common.evaluation import evaluate
 from ma_offline_envs import MultiAgentDataset
+from ma_offline_envs.data.locks import try_lock
 
 CHECKPOINT = "checkpoint.pt"
 PROGRESS = "progress.csv"
+LOCK = ".lock"
+NOT_IDENTITY = ("device", "resolved_device")  # where a run computes, not what it computes
+
+
+class RunMismatchError(CheckpointError):
+    """A run folder holds another run than the one asked for, or is in use by another process."""
 
 
 @dataclass(frozen=True)
@@ -53,8 +70,69 @@ def learner_config(learner: Any) -> dict[str, Any] | None:
     return record
 
 
+def run_identity(learner: Any, dataset: MultiAgentDataset, config: TrainConfig, learner_name: str, run_config: dict | None) -> dict:
+    """What makes two trainings the same run: resume only into a folder whose identity is this one."""
+    hyperparameters = learner_config(learner)
+    if hyperparameters is None:  # a plug-in learner without a config dataclass: what it was built with
+        hyperparameters = {"preset": (run_config or {}).get("preset"), **(run_config or {}).get("hyperparameters", {})}
+    ours = dataset.metadata.get("ma_offline_envs", {})
+    return json.loads(
+        json.dumps(
+            {
+                "learner": learner_name,
+                "hyperparameters": {k: v for k, v in hyperparameters.items() if k not in NOT_IDENTITY},
+                "dataset": dataset.dataset_id,
+                "dataset_sha256": ours.get("checksum", {}).get("digest"),
+                "dataset_seed": ours.get("recipe", {}).get("seed"),
+                "seed": config.seed,
+                "batch_size": config.batch_size,
+            },
+            default=str,
+        )
+    )
+
+
+def _differences(saved: dict, wanted: dict) -> list[str]:
+    fields = sorted(set(saved) | set(wanted))
+    lines = []
+    for field in fields:
+        if saved.get(field) == wanted.get(field):
+            continue
+        if isinstance(saved.get(field), dict) and isinstance(wanted.get(field), dict):
+            lines += [f"{field}.{sub}" for sub in _differences(saved[field], wanted[field])]
+        else:
+            lines.append(f"{field} (folder: {saved.get(field)!r}, now: {wanted.get(field)!r})")
+    return lines
+
+
+def _resume_state(path: Path, learner_name: str, identity: dict, steps: int) -> dict[str, Any]:
+    """The checkpoint's state, after proving it is this run's and `steps` does not go back."""
+    state = load_checkpoint(path, learner_name)
+    other = "train with --no-resume to start it over, or pass another --out"
+    differing = _differences(state.get("run", {}), identity)
+    if differing:
+        raise RunMismatchError(f"{path.parent} holds another run: it differs in {'; '.join(differing)}; {other}")
+    if steps < int(state["target_steps"]):
+        raise RunMismatchError(
+            f"{path.parent} is a run of {state['target_steps']} steps (at step {state['step']}); steps={steps} would shorten it; {other}"
+        )
+    return state
+
+
+@contextlib.contextmanager
+def run_folder(out: Path) -> Iterator[None]:
+    """Hold the run folder's lock for the block, then remove temporary files a killed writer may have left there."""
+    out.mkdir(parents=True, exist_ok=True)
+    with try_lock(out / LOCK) as held:
+        if not held:
+            raise RunMismatchError(f"{out} is in use by another training process; wait for it or pass another --out")
+        for leftover in out.glob(".*.tmp"):
+            leftover.unlink(missing_ok=True)
+        yield
+
+
 def _write_csv(path: Path, history: list[dict[str, Any]]) -> None:
-    tmp = path.with_name(path.name + ".tmp")
+    tmp = unique_temporary(path)
     fields = list(dict.fromkeys(k for row in history for k in row))
     with open(tmp, "w", newline="") as f:
         writer = csv.DictWriter(f, fieldnames=fields)
@@ -88,24 +166,48 @@ def train(
     """Train `learner` on `dataset`; returns the evaluation history (one row per evaluation).
 
     With `out_dir`, writes ``progress.csv``, ``config.json`` (with the learner's
-    full hyperparameters) and ``checkpoint.pt``
-    there and, if `resume` and a checkpoint exists, continues from it.
+    full hyperparameters and the run's identity) and ``checkpoint.pt`` there
+    and, if `resume` and a checkpoint exists, continues from it, provided it is
+    the same run (else `RunMismatchError`, naming the differing fields).
     """
+    if out_dir is None:
+        return _train(learner, dataset, config, learner_name, env_id, None, resume, progress, run_config)
+    with run_folder(Path(out_dir)):
+        return _train(learner, dataset, config, learner_name, env_id, Path(out_dir), resume, progress, run_config)
+
+
+def _train(
+    learner: Any,
+    dataset: MultiAgentDataset,
+    config: TrainConfig,
+    learner_name: str,
+    env_id: str | None,
+    out: Path | None,
+    resume: bool,
+    progress: bool,
+    run_config: dict[str, Any] | None,
+) -> list[dict[str, Any]]:
     env_id = env_id or dataset.pettingzoo_env_id
-    out = Path(out_dir) if out_dir is not None else None
     rng = np.random.default_rng(config.seed)
     history: list[dict[str, Any]] = []
     step = 0
+    identity = run_identity(learner, dataset, config, learner_name, run_config)
     if out is not None:
-        out.mkdir(parents=True, exist_ok=True)
         record = {"learner": learner_name, "dataset": dataset.dataset_id, "train": asdict(config), **(run_config or {})}
         record["learner_config"] = learner_config(learner)
-        (out / "config.json").write_text(json.dumps(record, indent=2))
+        record["run_identity"] = identity
         if resume and (out / CHECKPOINT).exists():
-            state = load_checkpoint(out / CHECKPOINT, learner_name)
+            state = _resume_state(out / CHECKPOINT, learner_name, identity, config.steps)
             learner.load_state_dict(state["learner"])
             rng.bit_generator.state = state["sampler"]
             step, history = int(state["step"]), list(state["history"])
+            if config.steps > int(state["target_steps"]):
+                record["extended_from_steps"] = int(state["target_steps"])
+                if progress:
+                    print(f"extending {out} from {state['target_steps']} to {config.steps} steps (at step {step})", file=sys.stderr)
+        tmp = unique_temporary(out / "config.json")
+        tmp.write_text(json.dumps(record, indent=2))
+        os.replace(tmp, out / "config.json")
     writer = _tensorboard(out)
     device = getattr(learner, "device", "cpu")
     bar = _progress_bar(config.steps, step, learner_name) if progress else None
@@ -126,7 +228,14 @@ def train(
                         writer.add_scalar(key, value, step)
             if out is not None:
                 _write_csv(out / PROGRESS, history)
-                state = {"learner": learner.state_dict(), "sampler": rng.bit_generator.state, "step": step, "history": history}
+                state = {
+                    "learner": learner.state_dict(),
+                    "sampler": rng.bit_generator.state,
+                    "step": step,
+                    "target_steps": config.steps,
+                    "run": identity,
+                    "history": history,
+                }
                 save_checkpoint(out / CHECKPOINT, learner_name, state)
     if bar is not None:
         bar.stop()

@@ -7,8 +7,14 @@ whose checkpoint is at its last step returns its history at once.
 
 from __future__ import annotations
 
+import ctypes
 import functools
 import math
+import os
+import signal
+import sys
+import threading
+import time
 from collections.abc import Iterable
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, field
@@ -22,6 +28,8 @@ from learners.common.training import TrainConfig
 
 if TYPE_CHECKING:
     from ma_offline_envs import MultiAgentDataset
+
+PR_SET_PDEATHSIG = 1  # prctl option, <linux/prctl.h>
 
 
 @dataclass(frozen=True)
@@ -64,7 +72,7 @@ def execute(run: Run) -> dict[str, Any]:
         run.train,
         learner_name=run.learner,
         out_dir=run.out_dir,
-        run_config={"label": run.label, "hyperparameters": run.hyperparameters, "learner_config": _learner_config(learner)},
+        run_config={"label": run.label, "hyperparameters": run.hyperparameters},
     )
 
     def normalized(value: float) -> float:
@@ -86,12 +94,26 @@ def execute(run: Run) -> dict[str, Any]:
     }
 
 
-def _learner_config(learner: Any) -> dict[str, Any]:
-    """The learner's full hyperparameters, for the run's config.json."""
-    from dataclasses import asdict, is_dataclass
+def die_with_parent() -> None:
+    """Initializer of worker processes: end when the process that started them ends, however it ends (SIGKILL too).
 
-    config = getattr(learner, "config", None)
-    return asdict(config) if is_dataclass(config) else {}
+    Otherwise a killed sweep's workers go on training and writing into the run
+    folders beside the sweep that resumes them. Linux: the kernel's parent-death
+    signal; elsewhere a thread that watches the parent's pid.
+    """
+    parent = os.getppid()
+    if sys.platform.startswith("linux"):
+        ctypes.CDLL(None, use_errno=True).prctl(PR_SET_PDEATHSIG, signal.SIGTERM)
+        if os.getppid() != parent:  # the parent died before the signal was armed
+            os._exit(1)
+        return
+
+    def watch() -> None:
+        while os.getppid() == parent:
+            time.sleep(0.5)
+        os._exit(1)
+
+    threading.Thread(target=watch, daemon=True).start()
 
 
 def execute_all(runs: list[Run], workers: int = 1, progress: bool = True, title: str = "runs") -> Iterable[dict[str, Any]]:
@@ -111,7 +133,7 @@ def execute_all(runs: list[Run], workers: int = 1, progress: bool = True, title:
                 yield execute(run)
                 bar.advance(task)
             return
-        with ProcessPoolExecutor(max_workers=workers) as pool:
+        with ProcessPoolExecutor(max_workers=workers, initializer=die_with_parent) as pool:
             for result in pool.map(execute, runs):
                 yield result
                 bar.advance(task)

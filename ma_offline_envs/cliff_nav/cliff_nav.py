@@ -48,7 +48,10 @@ the goal, -10 on the step that leaves the grid, -1 for every other step.
 
 ### Episode end
 Terminated when the goal is reached or the robot leaves the grid; truncated
-after `max_cycles` steps (30 by default). Every step's info holds
+after `max_cycles` steps (30 by default). Stepping after the end raises
+`RuntimeError` (call `reset()`); an action that is not an integer of
+`Discrete(3)` (a float, a string, a bool), or actions for other agents than
+the acting ones, raise `ValueError` naming the agent. Every step's info holds
 `"is_success"`: True on the step that reaches the goal.
 
 ### Arguments
@@ -79,6 +82,7 @@ from pettingzoo.utils import wrappers
 from pettingzoo.utils.conversions import parallel_to_aec_wrapper
 
 from ma_offline_envs.cliff_nav.render import render_ansi, render_rgb
+from ma_offline_envs.envs import ActionChecker
 
 AGENTS = ("agent_0", "agent_1")
 ACTION_MEANINGS = ("backward", "stay", "forward")
@@ -143,6 +147,7 @@ class CliffNavEnv(ParallelEnv):
         cell_space = spaces.MultiDiscrete([self.width, self.height])
         self.observation_spaces = {a: cell_space for a in self.possible_agents}
         self.action_spaces = {a: spaces.Discrete(len(ACTION_MEANINGS)) for a in self.possible_agents}
+        self._action_checker = ActionChecker(self.action_spaces)
         self.state_space = cell_space
         self._position = np.array(self.start, dtype=np.int64)
         self._steps = 0
@@ -180,12 +185,8 @@ class CliffNavEnv(ParallelEnv):
         return self._observations(), infos
 
     def step(self, actions: dict[str, int]):
-        missing = [a for a in self.agents if a not in actions]
-        if missing:
-            raise ValueError(f"actions missing for agents {missing}")
+        self._action_checker.check(actions, self.agents)
         move = np.array([int(actions["agent_0"]) - 1, int(actions["agent_1"]) - 1], dtype=np.int64)
-        if np.any(np.abs(move) > 1):
-            raise ValueError(f"actions must be in {{0, 1, 2}}, got {actions}")
         target = self._position + move
         self._steps += 1
         fell = not (0 <= target[0] < self.width and 0 <= target[1] < self.height)

@@ -15,7 +15,7 @@ import numpy as np
 
 from ma_offline_envs.data import storage
 from ma_offline_envs.data.dataset import MultiAgentDataset
-from ma_offline_envs.data.errors import DatasetError, UnknownDatasetError
+from ma_offline_envs.data.errors import DatasetCorruptedError, DatasetError, UnknownDatasetError
 from ma_offline_envs.data.recipes import DATASETS, Recipe, resolve
 from ma_offline_envs.envs import default_action
 
@@ -33,7 +33,7 @@ class DatasetInfo:
     path: Path
 
 
-def _local_ids(root: PathLike | None) -> list[str]:
+def local_dataset_ids(root: PathLike | None = None) -> list[str]:
     """Local Minari datasets that carry our metadata."""
     import warnings
 
@@ -45,7 +45,7 @@ def _local_ids(root: PathLike | None) -> list[str]:
 
 def list_datasets(root: PathLike | None = None) -> list[DatasetInfo]:
     """Every known dataset ID (local or not) and every local multi-agent dataset."""
-    local = set(_local_ids(root))
+    local = set(local_dataset_ids(root))
     ids = sorted(set(DATASETS) | local)
     infos = []
     for dataset_id in ids:
@@ -63,7 +63,7 @@ def _local_description(dataset_id: str, root: PathLike | None) -> str:
 
 
 def unknown(dataset_id: str, root: PathLike | None = None) -> UnknownDatasetError:
-    candidates = sorted(set(DATASETS) | set(_local_ids(root)))
+    candidates = sorted(set(DATASETS) | set(local_dataset_ids(root)))
     close = difflib.get_close_matches(dataset_id, candidates, n=3, cutoff=0.4)
     hint = f" Did you mean {', '.join(repr(c) for c in close)}?" if close else ""
     return UnknownDatasetError(f"unknown dataset {dataset_id!r}.{hint} Known datasets: {', '.join(DATASETS)} (`ma-offline list`).")
@@ -120,6 +120,9 @@ def build_dataset(
         raise unknown(dataset_id, root)
     if storage.is_local(target_id, root) and not force:
         return storage.dataset_dir(target_id, root)
+    if storage.dataset_dir(target_id, root).exists() and not force:
+        raise _half_present(target_id, root)
+    storage.ensure_writable(root)  # before the recipe runs (minutes for MuJoCo), not after
     count = recipe.episodes
     advance, close = _rich_progress(count, f"building {target_id}") if progress else (lambda: None, lambda: None)
     try:
@@ -170,15 +173,33 @@ def load_dataset(
     recipe, seed, target_id = _target(dataset_id, seed)
     if storage.is_local(target_id, root):
         return storage.read_dataset(target_id, root)
+    if storage.dataset_dir(target_id, root).exists():
+        raise _half_present(target_id, root)
     if recipe is None or not build:
         raise unknown(target_id, root)
     build_dataset(target_id, root=root, progress=progress)
     return storage.read_dataset(target_id, root)
 
 
+def _half_present(dataset_id: str, root: PathLike | None) -> DatasetCorruptedError:
+    """A dataset folder without its metadata: neither loadable nor to be overwritten silently."""
+    path = storage.dataset_dir(dataset_id, root)
+    return DatasetCorruptedError(
+        f"{dataset_id}: {path} exists but {path / 'data' / 'metadata.json'} is missing; "
+        f"rebuild it with `ma-offline build {dataset_id} --force` (or delete it with `ma-offline delete {dataset_id}`)"
+    )
+
+
 def delete_dataset(dataset_id: str, root: PathLike | None = None) -> None:
-    """Remove a local dataset (it is rebuilt on the next load of a known ID)."""
+    """Remove a local dataset (it is rebuilt on the next load of a known ID).
+
+    Only a real folder that resolves (symlinks followed) to a place inside the
+    datasets root is removed.
+    """
     path = storage.dataset_dir(dataset_id, root)
     if not (path / "data").is_dir():
         raise unknown(dataset_id, root)
-    shutil.rmtree(path)
+    resolved = storage.inside_root(path, storage.datasets_root(root))
+    if path.is_symlink():
+        raise DatasetError(f"{path} is a symbolic link (to {resolved}); remove the link yourself if that is what you want")
+    shutil.rmtree(resolved)

@@ -18,3 +18,11 @@ class DatasetCorruptedError(DatasetError):
 
 class DatasetVersionError(DatasetError):
     """A dataset was written by an incompatible version of this package or Minari."""
+
+
+class InvalidDatasetIdError(DatasetError):
+    """A string that is not a dataset ID (e.g. a path with '..'); refused before any path is formed."""
+
+
+class DatasetWriteError(DatasetError, OSError):
+    """The datasets root cannot be written (read-only, full, missing permissions)."""

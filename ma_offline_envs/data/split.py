@@ -45,9 +45,7 @@ def _observation_indices(env) -> dict[str, np.ndarray]:
     return indices
 
 
-def split_minari_dataset(
-    minari_id: str, scenario: str, partition: str, *, root: str | os.PathLike | None = None
-) -> MultiAgentDataset:
+def split_minari_dataset(minari_id: str, scenario: str, partition: str, *, root: str | os.PathLike | None = None) -> MultiAgentDataset:
     """A local single-agent Minari dataset of ``{scenario}-v5`` as a multi-agent dataset of `partition`.
 
     Example: ``split_minari_dataset("mujoco/halfcheetah/medium-v0", "HalfCheetah", "2x3")``.

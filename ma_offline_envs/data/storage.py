@@ -8,7 +8,16 @@ own metadata sits under the ``"ma_offline_envs"`` key of Minari's metadata.
 Writes are atomic: the dataset is created in a hidden staging folder of the
 same root (Minari skips hidden folders) and renamed into place only when it is
 complete and checksummed, so an interrupted build leaves nothing that breaks
-``minari list local``.
+``minari list local``. Each build holds a lock on its staging folder; the next
+build (or ``ma-offline doctor``) removes staging folders whose lock is free,
+i.e. those of builds that were killed.
+
+Safety: a dataset ID is checked against the ID grammar before any path is made
+from it, and every folder this module writes or deletes is resolved (symlinks
+followed) and proven to lie inside the datasets root. The sha256 manifest
+covers the data file and the metadata that changes results (spaces, episode
+counts, reference scores, default actions, behavior labels, the evaluation
+environment).
 """
 
 from __future__ import annotations
@@ -17,6 +26,7 @@ import contextlib
 import hashlib
 import json
 import os
+import re
 import shutil
 import uuid
 import warnings
@@ -33,12 +43,33 @@ from minari.serialization import deserialize_space, serialize_space
 from minari.storage.datasets_root_dir import get_dataset_path
 
 from ma_offline_envs.data.dataset import Episode, MultiAgentDataset
-from ma_offline_envs.data.errors import DatasetCorruptedError, DatasetError, DatasetVersionError
+from ma_offline_envs.data.errors import (
+    DatasetCorruptedError,
+    DatasetError,
+    DatasetVersionError,
+    DatasetWriteError,
+    InvalidDatasetIdError,
+)
+from ma_offline_envs.data.locks import try_lock
 
-FORMAT_VERSION = 1  # bump when the on-disk layout or our metadata changes incompatibly
+FORMAT_VERSION = 2  # bump when the on-disk layout or our metadata changes incompatibly (2: metadata in the manifest)
 METADATA_KEY = "ma_offline_envs"
 DATA_FILE = "main_data.hdf5"
 STAGING_DIR = ".ma_offline_staging"
+# Minari's grammar, ``[namespace/]name-vN``, with every part a plain file name: no "", "." or "..", no leading dot.
+DATASET_ID = re.compile(r"(?:[A-Za-z0-9_][A-Za-z0-9_.-]*/)*[A-Za-z0-9_][A-Za-z0-9_.-]*-v\d+")
+# Minari's top-level metadata that changes what a learner trains on or is evaluated in; all of ours is covered too.
+MANIFEST_MINARI_FIELDS = (
+    "dataset_id",
+    "total_episodes",
+    "total_steps",
+    "observation_space",
+    "action_space",
+    "env_spec",
+    "eval_env_spec",
+    "ref_min_score",
+    "ref_max_score",
+)
 
 
 def datasets_root(root: str | os.PathLike | None = None) -> Path:
@@ -46,12 +77,37 @@ def datasets_root(root: str | os.PathLike | None = None) -> Path:
     return Path(root) if root is not None else get_dataset_path()
 
 
+def validate_dataset_id(dataset_id: str) -> str:
+    """`dataset_id` if it follows the ID grammar, else `InvalidDatasetIdError` (before any path is formed)."""
+    if not isinstance(dataset_id, str) or not DATASET_ID.fullmatch(dataset_id):
+        raise InvalidDatasetIdError(
+            f"{dataset_id!r} is not a dataset ID: expected '[namespace/]name-vN' made of letters, digits, '_', '-' and '.' "
+            "(no absolute paths, '..' or hidden parts), e.g. 'cliffnav/random-v0'"
+        )
+    return dataset_id
+
+
+def inside_root(path: Path, root: Path) -> Path:
+    """`path` resolved (symlinks followed), after proving it lies strictly inside `root` (resolved too)."""
+    resolved, base = path.resolve(), root.resolve()
+    if resolved == base or base not in resolved.parents:
+        raise DatasetError(f"refusing to touch {path}: it resolves to {resolved}, outside the datasets root {base}")
+    return resolved
+
+
 def dataset_dir(dataset_id: str, root: str | os.PathLike | None = None) -> Path:
-    return datasets_root(root) / dataset_id
+    return datasets_root(root) / validate_dataset_id(dataset_id)
 
 
 def is_local(dataset_id: str, root: str | os.PathLike | None = None) -> bool:
     return (dataset_dir(dataset_id, root) / "data" / "metadata.json").is_file()
+
+
+def manifest_digest(metadata: dict[str, Any]) -> str:
+    """sha256 of the result-changing metadata: Minari's `MANIFEST_MINARI_FIELDS` and all of ours but the checksum."""
+    ours = {k: v for k, v in metadata.get(METADATA_KEY, {}).items() if k != "checksum"}
+    covered = {"minari": {k: metadata.get(k) for k in MANIFEST_MINARI_FIELDS}, METADATA_KEY: ours}
+    return hashlib.sha256(json.dumps(covered, sort_keys=True, separators=(",", ":")).encode()).hexdigest()
 
 
 def file_sha256(path: Path) -> str:
@@ -89,6 +145,48 @@ def _episode_buffer(episode: Episode, index: int) -> EpisodeBuffer:
     )
 
 
+def ensure_writable(root: str | os.PathLike | None = None) -> Path:
+    """The datasets root, created if needed, after proving a file can be written there (before a recipe runs for minutes)."""
+    root = datasets_root(root)
+    try:
+        root.mkdir(parents=True, exist_ok=True)
+        probe = root / f".ma_offline_write_probe.{os.getpid()}.{uuid.uuid4().hex}"
+        probe.write_bytes(b"")
+        probe.unlink()
+    except OSError as err:
+        raise DatasetWriteError(
+            f"the datasets root {root} is not writable ({err.strerror or err}); "
+            "point MINARI_DATASETS_PATH (CLI: --root) at a writable folder"
+        ) from None
+    return root
+
+
+def stale_staging(root: str | os.PathLike | None = None, *, remove: bool = True) -> list[Path]:
+    """Staging folders left by killed builds (their lock is free); removed unless `remove` is False.
+
+    A running build holds the lock of its folder, so it is never touched.
+    """
+    staging_root = datasets_root(root) / STAGING_DIR
+    if not staging_root.is_dir():
+        return []
+    found = []
+    for entry in sorted(staging_root.iterdir()):
+        if not entry.is_dir() or entry.is_symlink():
+            continue
+        lock = staging_root / f"{entry.name}.lock"
+        with try_lock(lock) as free:
+            if not free:
+                continue
+            found.append(entry)
+            if remove:
+                shutil.rmtree(inside_root(entry, staging_root.parent), ignore_errors=True)
+                lock.unlink(missing_ok=True)
+    if remove:
+        with contextlib.suppress(OSError):
+            staging_root.rmdir()  # only if empty
+    return found
+
+
 def write_dataset(
     dataset_id: str,
     episodes: Sequence[Episode],
@@ -109,63 +207,116 @@ def write_dataset(
     """Write `episodes` as the Minari dataset `dataset_id`, atomically; returns its folder."""
     from ma_offline_envs import __version__
 
-    root = datasets_root(root)
+    root = ensure_writable(root)
     final = dataset_dir(dataset_id, root)
+    inside_root(final, root)
     if final.exists() and not overwrite:
         raise DatasetError(f"{dataset_id} already exists at {final}; pass overwrite=True (CLI: --force) to rebuild it")
     agents = list(episodes[0].observations)
-    staging = root / STAGING_DIR / uuid.uuid4().hex
+    staging_root = root / STAGING_DIR
     try:
-        with _minari_root(staging), warnings.catch_warnings():
-            warnings.simplefilter("ignore")  # Minari warns about unset optional fields
-            made = minari.create_dataset_from_buffers(
-                dataset_id=dataset_id,
-                buffer=[_episode_buffer(ep, i) for i, ep in enumerate(episodes)],
-                env=env_id,
-                eval_env=env_id,
-                algorithm_name=algorithm_name,
-                author="ma_offline_envs",
-                author_email="ma_offline_envs@users.noreply.invalid",
-                code_permalink="datasets/ (recipes of the ma_offline_envs project)",
-                ref_min_score=ref_min_score,
-                ref_max_score=ref_max_score,
-                description=description,
-                data_format="hdf5",
-                requirements=[f"ma_offline_envs=={__version__}"],
-            )
-            staged = staging / dataset_id
-            made.storage.update_metadata(
-                {
-                    METADATA_KEY: {
-                        "format_version": FORMAT_VERSION,
-                        "package_version": __version__,
-                        "agents": agents,
-                        "pettingzoo_env_id": pettingzoo_env_id,
-                        "state_key": "state",
-                        "state_space": serialize_space(state_space),
-                        "default_actions": default_actions,
-                        "recipe": recipe,
-                        "episode_behavior": {a: [ep.behavior[a] for ep in episodes] for a in agents},
-                        **({"episode_success": [bool(ep.success) for ep in episodes]} if episodes[0].success is not None else {}),
-                        "reference_scores": {"ref_min_score": ref_min_score, "ref_max_score": ref_max_score, **(reference_scores or {})},
-                        "checksum": {"algorithm": "sha256", "file": DATA_FILE, "digest": file_sha256(staged / "data" / DATA_FILE)},
-                    }
-                }
-            )
-        namespace = minari.storage.local.parse_dataset_id(dataset_id)[0]
-        with _minari_root(root):
-            if namespace is not None and namespace not in list_local_namespaces():
-                create_namespace(namespace)
-        final.parent.mkdir(parents=True, exist_ok=True)
-        if final.exists():
-            retired = staging / "retired"
-            os.replace(final, retired)
-        os.replace(staged, final)
+        staging_root.mkdir(exist_ok=True)
+        stale_staging(root)
+        staging_root.mkdir(exist_ok=True)  # the cleaning removes it when it is empty
+        token = uuid.uuid4().hex
+        lock = staging_root / f"{token}.lock"
+        with try_lock(lock):  # a fresh name: always ours
+            staging = staging_root / token
+            try:
+                _stage(
+                    dataset_id,
+                    episodes,
+                    staging,
+                    agents,
+                    __version__,
+                    env_id=env_id,
+                    pettingzoo_env_id=pettingzoo_env_id,
+                    algorithm_name=algorithm_name,
+                    description=description,
+                    ref_min_score=ref_min_score,
+                    ref_max_score=ref_max_score,
+                    state_space=state_space,
+                    default_actions=default_actions,
+                    recipe=recipe,
+                    reference_scores=reference_scores,
+                )
+                namespace = minari.storage.local.parse_dataset_id(dataset_id)[0]
+                with _minari_root(root):
+                    if namespace is not None and namespace not in list_local_namespaces():
+                        create_namespace(namespace)
+                final.parent.mkdir(parents=True, exist_ok=True)
+                if final.exists():
+                    os.replace(inside_root(final, root), staging / "retired")
+                os.replace(staging / dataset_id, final)
+            finally:
+                shutil.rmtree(staging, ignore_errors=True)
+                lock.unlink(missing_ok=True)
+    except OSError as err:
+        raise DatasetWriteError(f"cannot write {dataset_id} under {root}: {err}") from err
     finally:
-        shutil.rmtree(staging, ignore_errors=True)
         with contextlib.suppress(OSError):
-            (root / STAGING_DIR).rmdir()
+            staging_root.rmdir()
     return final
+
+
+def _stage(
+    dataset_id: str,
+    episodes: Sequence[Episode],
+    staging: Path,
+    agents: list[str],
+    package_version: str,
+    *,
+    env_id: str,
+    pettingzoo_env_id: str,
+    algorithm_name: str,
+    description: str,
+    ref_min_score: float,
+    ref_max_score: float,
+    state_space: spaces.Space,
+    default_actions: dict[str, Any],
+    recipe: dict[str, Any],
+    reference_scores: dict[str, float] | None,
+) -> None:
+    """Create the dataset in `staging` with Minari, then add our metadata and its checksums."""
+    with _minari_root(staging), warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # Minari warns about unset optional fields
+        made = minari.create_dataset_from_buffers(
+            dataset_id=dataset_id,
+            buffer=[_episode_buffer(ep, i) for i, ep in enumerate(episodes)],
+            env=env_id,
+            eval_env=env_id,
+            algorithm_name=algorithm_name,
+            author="ma_offline_envs",
+            author_email="ma_offline_envs@users.noreply.invalid",
+            code_permalink="datasets/ (recipes of the ma_offline_envs project)",
+            ref_min_score=ref_min_score,
+            ref_max_score=ref_max_score,
+            description=description,
+            data_format="hdf5",
+            requirements=[f"ma_offline_envs=={package_version}"],
+        )
+        ours = {
+            "format_version": FORMAT_VERSION,
+            "package_version": package_version,
+            "agents": agents,
+            "pettingzoo_env_id": pettingzoo_env_id,
+            "state_key": "state",
+            "state_space": serialize_space(state_space),
+            "default_actions": default_actions,
+            "recipe": recipe,
+            "episode_behavior": {a: [ep.behavior[a] for ep in episodes] for a in agents},
+            **({"episode_success": [bool(ep.success) for ep in episodes]} if episodes[0].success is not None else {}),
+            "reference_scores": {"ref_min_score": ref_min_score, "ref_max_score": ref_max_score, **(reference_scores or {})},
+        }
+        raw = made.storage.read_raw_metadata(made.storage.data_path)
+        as_stored = json.loads(json.dumps({**raw, METADATA_KEY: ours}))  # the digest is of what JSON reads back
+        ours["checksum"] = {
+            "algorithm": "sha256",
+            "file": DATA_FILE,
+            "digest": file_sha256(staging / dataset_id / "data" / DATA_FILE),
+            "metadata_digest": manifest_digest(as_stored),
+        }
+        made.storage.update_metadata({METADATA_KEY: ours})
 
 
 def read_metadata(dataset_id: str, root: str | os.PathLike | None = None) -> dict[str, Any]:
@@ -202,10 +353,36 @@ def check_dataset(dataset_id: str, root: str | os.PathLike | None = None) -> dic
     data_file = dataset_dir(dataset_id, root) / "data" / DATA_FILE
     if not data_file.is_file():
         raise DatasetCorruptedError(f"{dataset_id}: {data_file} is missing; {rebuild}")
-    expected = ours.get("checksum", {}).get("digest")
-    if file_sha256(data_file) != expected:
+    checksum = ours.get("checksum", {})
+    if manifest_digest(metadata) != checksum.get("metadata_digest"):
+        raise DatasetCorruptedError(
+            f"{dataset_id}: metadata.json fails its sha256 manifest (spaces, episode counts, reference scores, default actions "
+            f"or behavior labels were edited); {rebuild}"
+        )
+    if file_sha256(data_file) != checksum.get("digest"):
         raise DatasetCorruptedError(f"{dataset_id}: {data_file} fails its sha256 checksum (truncated or modified); {rebuild}")
     return metadata
+
+
+def _check_actions(dataset_id: str, actions: dict[str, np.ndarray], action_spaces: dict[str, spaces.Space]) -> None:
+    """Every stored action lies in its agent's space: learners index with discrete actions, and NaN poisons a critic."""
+    for agent, values in actions.items():
+        space = action_spaces[agent]
+        if isinstance(space, spaces.Discrete):
+            bad = (values < space.start) | (values >= space.start + space.n) if np.issubdtype(values.dtype, np.integer) else None
+        elif isinstance(space, spaces.Box):
+            shaped = values.reshape(len(values), -1)
+            bad = ~((shaped >= space.low.reshape(-1)) & (shaped <= space.high.reshape(-1))).all(axis=1)  # NaN fails both tests
+        else:
+            continue
+        if bad is None:
+            raise DatasetCorruptedError(f"{dataset_id}: {agent}'s actions are {values.dtype}, not integers of {space}")
+        if bad.any():
+            rows = np.flatnonzero(bad)
+            raise DatasetCorruptedError(
+                f"{dataset_id}: {len(rows)} of {agent}'s actions lie outside its action space {space} "
+                f"(first at transition {rows[0]}: {values[rows[0]]!r}); the dataset cannot be trained on"
+            )
 
 
 def read_dataset(dataset_id: str, root: str | os.PathLike | None = None) -> MultiAgentDataset:
@@ -231,6 +408,8 @@ def read_dataset(dataset_id: str, root: str | os.PathLike | None = None) -> Mult
     act_space = minari_dataset.action_space
     states = [ep["infos"][ours["state_key"]] for ep in raw]
     lengths = [len(ep["rewards"]) for ep in raw]
+    actions = {a: cat([ep["actions"][a] for ep in raw]) for a in agents}
+    _check_actions(dataset_id, actions, {a: act_space[a] for a in agents})
     return MultiAgentDataset(
         dataset_id=dataset_id,
         agents=agents,
@@ -238,7 +417,7 @@ def read_dataset(dataset_id: str, root: str | os.PathLike | None = None) -> Mult
         action_spaces={a: act_space[a] for a in agents},
         state_space=deserialize_space(ours["state_space"]),
         observations={a: cat([ep["observations"][a][:-1] for ep in raw]) for a in agents},
-        actions={a: cat([ep["actions"][a] for ep in raw]) for a in agents},
+        actions=actions,
         rewards=cat([ep["rewards"] for ep in raw]).astype(np.float32),
         next_observations={a: cat([ep["observations"][a][1:] for ep in raw]) for a in agents},
         terminations=cat([ep["terminations"] for ep in raw]).astype(bool),

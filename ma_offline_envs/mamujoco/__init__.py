@@ -23,6 +23,7 @@ def max_cycles_test_kwargs(scenario: str, partition: str) -> dict[str, int]:
     """Arguments under which random play cannot end an episode within PettingZoo's 4-step max_cycles_test."""
     return {"frame_skip": _MAX_CYCLES_TEST_FRAME_SKIP[scenario]} if scenario in _MAX_CYCLES_TEST_FRAME_SKIP else {}
 
+
 __all__ = [
     "PARTITIONS",
     "SIZED_SCENARIOS",

@@ -72,6 +72,13 @@ single-agent policy's (batch of) actions among the agents. The methods
 `map_global_action_to_local_actions` and `map_local_actions_to_global_action`
 convert one action either way.
 
+Actions are checked before they reach MuJoCo: each must be an array of the
+agent's joints (exact shape), finite and within the bounds, else `ValueError`
+names the agent and its space (gymnasium-robotics would clip or silently use
+part of it, and NaN fails deep in MuJoCo). The AEC `env()` clips out-of-bound
+actions first, as PettingZoo's continuous environments do. Stepping after the
+episode ended raises `RuntimeError`.
+
 `default_action(agent)` returns a zero vector of the agent's action space (its
 joints at rest): the action counterfactual methods substitute for an agent to
 measure its contribution.
@@ -164,6 +171,8 @@ from gymnasium import spaces
 from pettingzoo import ParallelEnv
 from pettingzoo.utils import wrappers
 from pettingzoo.utils.conversions import parallel_to_aec_wrapper
+
+from ma_offline_envs.envs import ActionChecker
 
 # Our partition name -> gymnasium-robotics' agent_conf, for every partition that
 # `gymnasium_robotics.envs.multiagent_mujoco.obsk.get_parts_and_edges` defines.
@@ -270,6 +279,7 @@ class MaMuJoCoEnv(ParallelEnv):
         self.agents: list[str] = []
         self.observation_spaces = dict(self.mamujoco_env.observation_spaces)
         self.action_spaces = dict(self.mamujoco_env.action_spaces)
+        self._action_checker = ActionChecker(self.action_spaces)
         self.state_space = single.observation_space
 
     def observation_space(self, agent: str) -> spaces.Box:
@@ -294,6 +304,7 @@ class MaMuJoCoEnv(ParallelEnv):
         return observations, infos
 
     def step(self, actions: dict[str, np.ndarray]):
+        self._action_checker.check(actions, self.agents)
         observations, rewards, terminations, truncations, infos = self.mamujoco_env.step(actions)
         if not self.mamujoco_env.agents:
             self.agents = []

@@ -1,0 +1,45 @@
+"""Advisory file locks (``flock``) that the kernel releases when their holder dies.
+
+They tell a running writer from a killed one: the staging folder of a build, a
+training run's folder. Where ``fcntl`` does not exist (Windows) every lock is
+granted, which keeps the package usable there without the protection.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+from collections.abc import Iterator
+from pathlib import Path
+
+try:
+    import fcntl
+except ImportError:  # pragma: no cover - Windows
+    fcntl = None
+
+
+@contextlib.contextmanager
+def try_lock(path: Path) -> Iterator[bool]:
+    """Hold an exclusive lock on `path` (created if missing) for the block; yields False if another process holds it.
+
+    The lock is taken on the file that still has this name afterwards (a
+    concurrent cleaner may unlink a lock file between our open and our lock).
+    """
+    while True:
+        fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
+        try:
+            if fcntl is not None:
+                try:
+                    fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+                except BlockingIOError:
+                    yield False
+                    return
+            try:
+                same = os.stat(path).st_ino == os.fstat(fd).st_ino
+            except FileNotFoundError:
+                same = False
+            if same:
+                yield True
+                return
+        finally:
+            os.close(fd)
