@@ -171,15 +171,17 @@ RUN_RECORD_KEYS = {"learner", "dataset", "learner_config", "run_identity", "exte
 def default_run_dir(learner: str, dataset_id: str, seed: int, settings: dict) -> Path:
     """A folder of its own for every distinct command: learner, dataset (with its seed variant), seed, and settings.
 
-    The step count is left out on purpose: a larger --steps extends the run in
-    the same folder. Any other setting given (preset, hyperparameters, batch
-    size) adds a short hash of them, so two commands never share a folder.
+    The step count and the evaluation settings are left out on purpose: a
+    larger --steps extends the run in the same folder, and evaluating more often
+    does not change what is trained. Any setting that does (preset,
+    hyperparameters, batch size) adds a short hash of them, so two different
+    trainings never share a folder.
     """
     import hashlib
 
     from learners.experiments.runs import slug
 
-    train = {k: v for k, v in settings["train"].items() if k != "steps"}
+    train = {k: v for k, v in settings["train"].items() if k == "batch_size"}
     given = {"preset": settings["preset"], "hyperparameters": settings["hyperparameters"], "train": train}
     name = f"seed{seed}"
     if settings["preset"] or settings["hyperparameters"] or train:

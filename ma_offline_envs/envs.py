@@ -32,15 +32,16 @@ class ActionChecker:
 
     Discrete: a Python or NumPy integer (not a bool, float or string) in the
     space. Box: a number array of the space's exact shape, every entry finite
-    and within the bounds. Fast enough to stay on (about 0.5 us per agent): the
-    bounds are compared as Python floats, which for a few joints beats NumPy's
-    per-call overhead.
+    and within the bounds. Fast enough to stay on (about a microsecond for a
+    two-agent step): the bounds are compared as Python floats, which for a few
+    joints beats NumPy's per-call overhead.
     """
 
     def __init__(self, action_spaces: dict[str, spaces.Space]):
         self.action_spaces = dict(action_spaces)
+        self._all_agents = set(self.action_spaces)
         self._bounds = {
-            agent: (space.shape, space.low.reshape(-1).tolist(), space.high.reshape(-1).tolist())
+            agent: (space.shape, tuple(zip(space.low.reshape(-1).tolist(), space.high.reshape(-1).tolist(), strict=True)))
             for agent, space in self.action_spaces.items()
             if isinstance(space, spaces.Box)
         }
@@ -51,16 +52,26 @@ class ActionChecker:
             raise RuntimeError("step() called after the episode ended (every agent is done); call reset() first")
         if not isinstance(actions, dict):
             raise ValueError(f"actions must be a dict from agent to action, got {type(actions).__name__}")
-        if len(actions) != len(acting) or any(agent not in actions for agent in acting):
+        if actions.keys() != (self._all_agents if len(acting) == len(self._all_agents) else set(acting)):
             missing = [a for a in acting if a not in actions]
             extra = [a for a in actions if a not in acting]
             raise ValueError(f"actions are needed for exactly the acting agents {acting}; missing {missing}, not acting {extra}")
-        for agent in acting:
+        for agent, action in actions.items():
             bounds = self._bounds.get(agent)
             if bounds is None:
-                self._check_discrete(agent, actions[agent])
-            else:
-                self._check_box(agent, actions[agent], *bounds)
+                self._check_discrete(agent, action)
+                continue
+            values = action if type(action) is np.ndarray else np.asarray(action)
+            if values.shape != bounds[0] or values.dtype.kind not in "fiu":
+                raise ValueError(
+                    f"{agent}'s action has shape {values.shape} and dtype {values.dtype}; its action space "
+                    f"{self.action_spaces[agent]} needs numbers of shape {bounds[0]}"
+                )
+            for value, (low, high) in zip(values.ravel().tolist(), bounds[1], strict=True):
+                if not low <= value <= high:  # NaN fails too
+                    raise ValueError(
+                        f"{agent}'s action {values.tolist()} is not finite or lies outside its action space {self.action_spaces[agent]}"
+                    )
 
     def _check_discrete(self, agent: str, action: Any) -> None:
         space = self.action_spaces[agent]
@@ -71,15 +82,3 @@ class ActionChecker:
             raise ValueError(f"{agent}'s action {action!r} ({type(action).__name__}) is not an integer of its action space {space}")
         if not space.contains(action):
             raise ValueError(f"{agent}'s action {action!r} lies outside its action space {space}")
-
-    def _check_box(self, agent: str, action: Any, shape: tuple[int, ...], low: list[float], high: list[float]) -> None:
-        values = np.asarray(action)
-        if values.shape != shape or values.dtype.kind not in "fiu":
-            raise ValueError(
-                f"{agent}'s action has shape {values.shape} and dtype {values.dtype}; its action space {self.action_spaces[agent]} "
-                f"needs numbers of shape {shape}"
-            )
-        if not all(lo <= v <= hi for v, lo, hi in zip(values.reshape(-1).tolist(), low, high, strict=True)):  # NaN fails too
-            raise ValueError(
-                f"{agent}'s action {values.tolist()} is not finite or lies outside its action space {self.action_spaces[agent]}"
-            )
