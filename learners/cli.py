@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import math
 import os
 from pathlib import Path
 from typing import Annotated, Optional
@@ -60,6 +61,10 @@ def register_commands(app: typer.Typer) -> None:
         eval_episodes: Annotated[Optional[int], typer.Option(help="Evaluation episodes (default 10).")] = None,  # noqa: UP045
         seed: Annotated[int, typer.Option(help="Learner and sampler seed.")] = 0,
         dataset_seed: Annotated[Optional[int], typer.Option(help="Dataset seed variant.")] = None,  # noqa: UP045
+        root: Annotated[
+            Optional[Path],  # noqa: UP045
+            typer.Option(help="Minari datasets folder (default: $MINARI_DATASETS_PATH or ~/.minari/datasets)."),
+        ] = None,
         hyper: Annotated[Optional[str], typer.Option(help="Hyperparameters as JSON, e.g. '{\"csaa\": false}'.")] = None,  # noqa: UP045
         resume: Annotated[bool, typer.Option(help="Continue from the run folder's checkpoint.")] = True,
     ) -> None:
@@ -79,7 +84,7 @@ def register_commands(app: typer.Typer) -> None:
         try:
             flags = {"steps": steps, "batch_size": batch_size, "eval_every": eval_every, "eval_episodes": eval_episodes}
             settings = resolve_run_settings(preset, config_file, hyper, {k: v for k, v in flags.items() if v is not None})
-            dataset = ma_offline_envs.load_dataset(dataset_id, seed=dataset_seed)
+            dataset = ma_offline_envs.load_dataset(dataset_id, seed=dataset_seed, root=root)
             preset_kw = {"preset": settings["preset"]} if settings["preset"] else {}
             spec = learners.LearnerSpec.from_dataset(dataset)
             model = learners.make(learner, spec, seed=seed, **preset_kw, **settings["hyperparameters"])
@@ -93,7 +98,9 @@ def register_commands(app: typer.Typer) -> None:
             model, dataset, config, learner_name=learner, out_dir=out, resume=resume, progress=True, run_config=run_config
         )
         last = history[-1]
-        summary = f"return {last['return_mean']:.2f} +- {last['return_std']:.2f}, success {last['success_rate']:.2f}"
+        summary = f"return {last['return_mean']:.2f} +- {last['return_std']:.2f}"
+        if not math.isnan(last["success_rate"]):  # tasks without a goal (MuJoCo locomotion) report none
+            summary += f", success {last['success_rate']:.2f}"
         console.print(f"step {last['step']}: {summary}; logs in {out}")
 
     @app.command("compare-gridworld")

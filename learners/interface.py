@@ -11,7 +11,9 @@ of ours (`Learner` is a `typing.Protocol`). It is constructed from a
 
 `state_dict()` / `load_state_dict()` return and take everything needed to
 resume training exactly (networks, optimizers, random generators); the
-training loop checkpoints through them.
+training loop checkpoints through them. The full contract (batch fields with
+dtypes and shapes, what `act` receives and returns, how hyperparameters and
+presets arrive, what a run records) is in learners/CONTRACT.md.
 """
 
 from __future__ import annotations
@@ -49,9 +51,12 @@ class LearnerSpec:
 
 @runtime_checkable
 class Learner(Protocol):
-    """Structural interface: see the module docstring."""
+    """Structural interface: see the module docstring and learners/CONTRACT.md.
 
-    decentralized: bool  # True if act() uses each agent's own observation only
+    An optional attribute ``decentralized`` (default True when absent) says
+    whether act() uses each agent's own observation only; centralized
+    baselines set it to False.
+    """
 
     def update(self, batch: TorchBatch) -> dict[str, Any]: ...  # floats or 0-d tensors
 

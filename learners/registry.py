@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import difflib
 import importlib
+import inspect
 from collections.abc import Callable
 from importlib.metadata import entry_points
 from typing import Any
@@ -63,8 +64,14 @@ BUILTIN: dict[str, Callable[..., Any]] = {
 _registered: dict[str, Callable[..., Any] | str] = {}
 
 
-def register(name: str, factory: Callable[..., Any] | str) -> None:
-    """Add a learner at run time (a callable or a ``"module:attr"`` string)."""
+def register(name: str, factory: Callable[..., Any] | str, *, replace: bool = False) -> None:
+    """Add a learner at run time (a callable or a ``"module:attr"`` string).
+
+    A name that is taken (built in, registered, or an installed entry point) is
+    refused unless `replace`, so a plug-in cannot shadow "bcq" by accident.
+    """
+    if not replace and name in available():
+        raise ValueError(f"a learner named {name!r} exists already ({available()[name]}); pick another name or pass replace=True")
     _registered[name] = factory
 
 
@@ -97,4 +104,21 @@ def _resolve(name: str) -> Callable[..., Any]:
 
 def make(name: str, spec: LearnerSpec, seed: int = 0, **hyperparameters: Any) -> Any:
     """Construct the learner `name` for the task described by `spec`."""
-    return _resolve(name)(spec, seed=seed, **hyperparameters)
+    factory = _resolve(name)
+    _check_accepts(name, factory, hyperparameters)
+    return factory(spec, seed=seed, **hyperparameters)
+
+
+def _check_accepts(name: str, factory: Callable[..., Any], hyperparameters: dict[str, Any]) -> None:
+    """A `LearnerOptionError` naming what the factory takes, instead of Python's "unexpected keyword argument"."""
+    try:
+        parameters = inspect.signature(factory).parameters.values()
+    except (TypeError, ValueError):  # no introspectable signature: let the call decide
+        return
+    if any(p.kind is p.VAR_KEYWORD for p in parameters):
+        return
+    named = {p.name for p in parameters if p.kind in (p.POSITIONAL_OR_KEYWORD, p.KEYWORD_ONLY)} - {"spec", "seed"}
+    unknown = sorted(set(hyperparameters) - named)
+    if unknown:
+        hint = " (presets exist for the built-in continuous-action learners only)" if "preset" in unknown else ""
+        raise LearnerOptionError(f"learner {name!r} does not take {unknown}{hint}; it takes {sorted(named) or 'no hyperparameters'}")

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import contextlib
+import difflib
 import functools
 import importlib
 import io
@@ -38,7 +39,9 @@ def _max_cycles_module(module, entry_kwargs: dict | None = None):
 
 def _checks(env_id: str, cycles: int) -> list[tuple[str, Callable[[], None]]]:
     if env_id not in PETTINGZOO_ENVS:
-        raise KeyError(f"{env_id!r} is not an environment of this package; see `ma-offline envs`")
+        close = difflib.get_close_matches(env_id, list(PETTINGZOO_ENVS), n=3)
+        hint = f" Did you mean {', '.join(repr(c) for c in close)}?" if close else ""
+        raise KeyError(f"{env_id!r} is not an environment of this package.{hint} See `ma-offline envs`")
     entry = PETTINGZOO_ENVS[env_id]
     module = importlib.import_module(entry.module)
     parallel = functools.partial(pettingzoo.make, "parallel", env_id)
@@ -53,15 +56,10 @@ def _checks(env_id: str, cycles: int) -> list[tuple[str, Callable[[], None]]]:
         ("state_test", lambda: pz_test.state_test(aec(), parallel())),
     ]
     joint_ids = [g for g, (point, kwargs) in GYMNASIUM_ENVS.items() if (point.split(":")[0], kwargs) == (entry.module, entry.kwargs)]
-    # Gymnasium's checker opens every render mode, "human" included, so it checks none where "human" cannot open.
-    skip_render = _human_render_impossible(module)
-    note = "; render modes left out: no display" if skip_render else ""
+    # Gymnasium's checker opens every render mode the metadata lists; an instance lists only the modes that work here.
     for gym_id in joint_ids:
         checks.append(
-            (
-                f"gymnasium check_env ({gym_id}{note})",
-                lambda g=gym_id: gymnasium.utils.env_checker.check_env(gymnasium.make(g).unwrapped, skip_render_check=skip_render),
-            )
+            (f"gymnasium check_env ({gym_id})", lambda g=gym_id: gymnasium.utils.env_checker.check_env(gymnasium.make(g).unwrapped))
         )
     return checks
 

@@ -1,8 +1,9 @@
-"""`ma-offline`: list, show, build and delete datasets; check and render environments."""
+"""`ma-offline`: list, show, build, delete and verify datasets; check and render environments; commands of plug-ins."""
 
 from __future__ import annotations
 
 import os
+from importlib.metadata import entry_points
 from pathlib import Path
 from typing import Annotated, Optional
 
@@ -49,13 +50,18 @@ def fail(message: str, code: int = 1) -> None:
 
 
 @app.command("list")
-def list_command(root: RootOption = None) -> None:
+def list_command(
+    root: RootOption = None,
+    long: Annotated[bool, typer.Option("--long", "-l", help="Add each dataset's description and folder.")] = False,
+) -> None:
     """List the known datasets (built or not) and the local multi-agent datasets."""
     table = Table(title="ma_offline_envs datasets")
-    for column in ("ID", "on disk", "description"):
+    columns = ("ID", "on disk", "description", "folder") if long else ("ID", "on disk")
+    for column in columns:
         table.add_column(column, overflow="fold")
     for info in ma_offline_envs.list_datasets(root):
-        table.add_row(info.dataset_id, "yes" if info.local else "no", info.description)
+        row = (info.dataset_id, "yes" if info.local else "no", info.description, str(info.path))
+        table.add_row(*row[: len(columns)])
     console.print(table)
 
 
@@ -97,7 +103,10 @@ def build(
 
 
 @app.command()
-def delete(dataset_id: str, root: RootOption = None) -> None:
+def delete(
+    dataset_id: Annotated[str, typer.Argument(help="ID of a local dataset, e.g. cliffnav/random-v0 (not a path).")],
+    root: RootOption = None,
+) -> None:
     """Delete a local dataset (only ever a folder inside the datasets root)."""
     ma_offline_envs.delete_dataset(dataset_id, root)
     console.print(f"deleted {dataset_id}")
@@ -201,16 +210,18 @@ def _pick_episode(dataset: ma_offline_envs.MultiAgentDataset, pick: str) -> int:
     raise ValueError(f"--pick must be 'best' or 'longest', got {pick!r}")
 
 
-def _add_learner_commands() -> None:
-    """The learners package (same distribution) adds train, compare-gridworld and demo."""
-    try:
-        from learners.cli import register_commands
-    except ImportError:  # installed without the learners package
-        return
-    register_commands(app)
+COMMANDS_GROUP = "ma_offline_envs.commands"
 
 
-_add_learner_commands()
+def _add_plugin_commands() -> None:
+    """Commands of other installed packages (the learners add train, sweep, demo, ...) through the entry-point group
+    ``ma_offline_envs.commands``: each entry point is a function that takes this Typer app. The environment package
+    itself imports none of them, so it stands alone."""
+    for entry_point in entry_points(group=COMMANDS_GROUP):
+        entry_point.load()(app)
+
+
+_add_plugin_commands()
 
 
 if __name__ == "__main__":

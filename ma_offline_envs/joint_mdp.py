@@ -4,7 +4,8 @@ Centralized baselines (BCQ on the joint MDP) and Minari's own tooling
 (`MinariDataset.recover_environment`) expect a single-agent Gymnasium `Env`.
 `JointMDPEnv` presents the team as one agent: the observation and the action
 are `Dict` spaces keyed by agent name (the same spaces as our datasets), the
-reward is the shared team reward, and `info["state"]` holds the global state.
+reward is the shared team reward, `info["state"]` holds the global state and,
+where the task reports it, `info["is_success"]` whether the goal was reached.
 """
 
 from __future__ import annotations
@@ -38,15 +39,22 @@ class JointMDPEnv(gym.Env):
     def step(self, action: dict[str, Any]):
         if set(action) != set(self.agents):
             raise ValueError(f"the joint action needs exactly the agents {self.agents}, got {sorted(action)}")
-        observations, rewards, terminations, truncations, _ = self.parallel_env.step(action)
+        observations, rewards, terminations, truncations, infos = self.parallel_env.step(action)
         team_reward = float(rewards[self.agents[0]])
         if not all(np.isclose(rewards[a], team_reward) for a in self.agents):
             raise RuntimeError(f"JointMDPEnv needs a shared team reward, got {rewards}")
         terminated = any(terminations.values())
         truncated = not terminated and any(truncations.values())
-        return dict(observations), team_reward, terminated, truncated, {"state": self.parallel_env.state()}
+        info = {"state": self.parallel_env.state()}
+        reported = [i["is_success"] for i in infos.values() if isinstance(i, dict) and "is_success" in i]
+        if reported:  # Gymnasium's (and Minari's) convention for tasks with a goal
+            info["is_success"] = bool(any(reported))
+        return dict(observations), team_reward, terminated, truncated, info
 
     def render(self):
+        if self.render_mode is None:
+            gym.logger.warn("You are calling render method without specifying any render mode; pass render_mode= to gymnasium.make")
+            return None
         return self.parallel_env.render()
 
     def close(self) -> None:

@@ -171,11 +171,11 @@ def test_ansi_picture():
     assert rows[1] == "#.....G#" and rows[-2] == "#R.....#"
 
 
-def test_render_without_mode_is_a_clear_error():
+def test_render_without_mode_warns_as_gymnasium_does():
     env = make()
     env.reset()
-    with pytest.raises(ValueError, match="render_mode"):
-        env.render()
+    with pytest.warns(UserWarning, match="render_mode='ansi'"):
+        assert env.render() is None
 
 
 def test_cli_check_env_runs_every_checker():

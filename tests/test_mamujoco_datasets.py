@@ -297,7 +297,7 @@ def test_split_minari_dataset_gives_each_agent_its_observation_and_joints(task):
     env = pettingzoo.make("parallel", data.pettingzoo_env_id)
     theirs = gymnasium_robotics_env(task)
     for ep, buffer in zip(data.episodes(), buffers, strict=True):
-        assert np.array_equal(ep.states, buffer.observations) and np.array_equal(ep.rewards, buffer.rewards.astype(np.float32))
+        assert np.array_equal(ep.states, buffer.observations) and np.array_equal(ep.rewards, buffer.rewards)  # exact, float64
         obs, _ = env.reset(seed=ep.seed)
         for t in range(len(ep) + 1):
             for a in env.possible_agents:

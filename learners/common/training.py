@@ -20,7 +20,7 @@ import csv
 import json
 import os
 import sys
-from collections.abc import Iterator
+from collections.abc import Iterator, Mapping
 from dataclasses import asdict, dataclass, is_dataclass
 from pathlib import Path
 from typing import Any
@@ -57,12 +57,22 @@ class TrainConfig:
                 raise ValueError(f"{name} must be positive, got {getattr(self, name)}")
 
 
-def learner_config(learner: Any) -> dict[str, Any] | None:
-    """Every hyperparameter of the learner (its config dataclass) plus what it resolved at construction."""
+def learner_config(learner: Any, run_config: dict[str, Any] | None = None) -> dict[str, Any] | None:
+    """Every hyperparameter of the learner plus what it resolved at construction.
+
+    From its ``config`` (a dataclass or a mapping) where it has one; else the
+    preset and hyperparameters it was made with (`run_config`), so that a
+    plug-in's record is never empty. None only without either.
+    """
     config = getattr(learner, "config", None)
-    if not is_dataclass(config):
+    if is_dataclass(config) and not isinstance(config, type):
+        record = asdict(config)
+    elif isinstance(config, Mapping):
+        record = dict(config)
+    elif run_config is not None:
+        return {"preset": run_config.get("preset"), **run_config.get("hyperparameters", {})}
+    else:
         return None
-    record = asdict(config)
     if hasattr(learner, "device"):
         record["resolved_device"] = str(learner.device)  # "auto" -> "cpu" / "cuda"
     if hasattr(learner, "bf16"):
@@ -72,9 +82,7 @@ def learner_config(learner: Any) -> dict[str, Any] | None:
 
 def run_identity(learner: Any, dataset: MultiAgentDataset, config: TrainConfig, learner_name: str, run_config: dict | None) -> dict:
     """What makes two trainings the same run: resume only into a folder whose identity is this one."""
-    hyperparameters = learner_config(learner)
-    if hyperparameters is None:  # a plug-in learner without a config dataclass: what it was built with
-        hyperparameters = {"preset": (run_config or {}).get("preset"), **(run_config or {}).get("hyperparameters", {})}
+    hyperparameters = learner_config(learner, run_config or {})
     ours = dataset.metadata.get("ma_offline_envs", {})
     return json.loads(
         json.dumps(
@@ -194,7 +202,7 @@ def _train(
     identity = run_identity(learner, dataset, config, learner_name, run_config)
     if out is not None:
         record = {"learner": learner_name, "dataset": dataset.dataset_id, "train": asdict(config), **(run_config or {})}
-        record["learner_config"] = learner_config(learner)
+        record["learner_config"] = learner_config(learner, run_config)
         record["run_identity"] = identity
         if resume and (out / CHECKPOINT).exists():
             state = _resume_state(out / CHECKPOINT, learner_name, identity, config.steps)

@@ -9,8 +9,8 @@
 | Agents count | 2 |
 | Action shape | (1,) per agent |
 | Action values | Discrete(3) |
-| Observation shape | (2,) per agent |
-| Observation values | MultiDiscrete([width, height]) |
+| Observation shape | (2,) per agent; (width + height,) with `observation_encoding="one_hot"` |
+| Observation values | MultiDiscrete([width, height]); Box(0, 1, float32) one-hot |
 | State shape | (2,) |
 | State values | MultiDiscrete([width, height]) |
 | Gymnasium joint-MDP view | `gymnasium.make("ma_offline_envs/CliffNav-v0")` |
@@ -28,6 +28,12 @@ Both agents observe the robot's cell `(x, y)`, with `x = 0` the leftmost column
 and `y = 0` the bottom row. The global state (`state()`) is the same cell.
 When the robot falls off the grid, the final observation is the last cell it
 stood on (the episode has terminated; nothing is observed off the grid).
+
+`observation_encoding="one_hot"` gives the same information as a `Box(0, 1,
+(width + height,), float32)`: a one-hot of `x` followed by a one-hot of `y`.
+Wrappers that take only `Box` or `Discrete` observations (SuperSuit's frame
+stacking, normalization, ...) need it. The datasets are recorded with the
+default `"cell"` encoding; the global state is always the cell.
 
 ### Actions
 Each agent picks one of three actions, the same encoding for both:
@@ -57,23 +63,28 @@ the acting ones, raise `ValueError` naming the agent. Every step's info holds
 ### Arguments
 ```python
 parallel_env(width=6, height=4, start=(0, 0), goal=None, max_cycles=30,
-             render_mode=None)
+             observation_encoding="cell", render_mode=None)
 ```
 `width`, `height`: grid size in cells (defaults are the paper's 6 x 4).
 `start`: the starting cell `(x, y)`. `goal`: the goal cell, by default the
 upper-right cell `(width - 1, height - 1)`. `max_cycles`: the step limit.
+`observation_encoding`: `"cell"` (default) or `"one_hot"` (see Observations).
 `render_mode`: `"ansi"` (a text picture), `"rgb_array"` (an RGB image of the
-grid, cliff, robot and goal) or `"human"` (prints the text picture).
+grid, cliff, robot and goal) or `"human"` (prints the text picture); without
+one, `render()` warns and returns None, as Gymnasium's environments do.
 Invalid arguments raise `ValueError`.
 
 ### Version history
-* v0: initial release, rules as in the paper.
+* v0: initial release, rules as in the paper. Package 0.1.0 added the
+  optional `observation_encoding="one_hot"`; the default observations, rules
+  and datasets are unchanged.
 """
 
 from __future__ import annotations
 
 from typing import Any
 
+import gymnasium
 import numpy as np
 from gymnasium import spaces
 from gymnasium.utils import seeding
@@ -85,6 +96,7 @@ from ma_offline_envs.cliff_nav.render import render_ansi, render_rgb
 from ma_offline_envs.envs import ActionChecker
 
 AGENTS = ("agent_0", "agent_1")
+OBSERVATION_ENCODINGS = ("cell", "one_hot")
 ACTION_MEANINGS = ("backward", "stay", "forward")
 DEFAULT_ACTION = 1
 GOAL_REWARD = 10.0
@@ -126,6 +138,7 @@ class CliffNavEnv(ParallelEnv):
         start: tuple[int, int] = (0, 0),
         goal: tuple[int, int] | None = None,
         max_cycles: int = 30,
+        observation_encoding: str = "cell",
         render_mode: str | None = None,
     ):
         for name, value in (("width", width), ("height", height), ("max_cycles", max_cycles)):
@@ -138,6 +151,9 @@ class CliffNavEnv(ParallelEnv):
         self.goal = _cell((self.width - 1, self.height - 1) if goal is None else goal, "goal", self.width, self.height)
         if self.start == self.goal:
             raise ValueError(f"start and goal must differ, both are {self.start}")
+        if observation_encoding not in OBSERVATION_ENCODINGS:
+            raise ValueError(f"observation_encoding must be one of {OBSERVATION_ENCODINGS}, got {observation_encoding!r}")
+        self.observation_encoding = observation_encoding
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"render_mode must be one of {self.metadata['render_modes']} or None, got {render_mode!r}")
         self.render_mode = render_mode
@@ -145,7 +161,8 @@ class CliffNavEnv(ParallelEnv):
         self.possible_agents = list(AGENTS)
         self.agents: list[str] = []
         cell_space = spaces.MultiDiscrete([self.width, self.height])
-        self.observation_spaces = {a: cell_space for a in self.possible_agents}
+        observed = cell_space if observation_encoding == "cell" else spaces.Box(0.0, 1.0, (self.width + self.height,), np.float32)
+        self.observation_spaces = {a: observed for a in self.possible_agents}
         self.action_spaces = {a: spaces.Discrete(len(ACTION_MEANINGS)) for a in self.possible_agents}
         self._action_checker = ActionChecker(self.action_spaces)
         self.state_space = cell_space
@@ -168,7 +185,11 @@ class CliffNavEnv(ParallelEnv):
         return self._position.copy()
 
     def _observations(self) -> dict[str, np.ndarray]:
-        return {a: self._position.copy() for a in self.agents}
+        if self.observation_encoding == "cell":
+            return {a: self._position.copy() for a in self.agents}
+        one_hot = np.zeros(self.width + self.height, dtype=np.float32)
+        one_hot[[self._position[0], self.width + self._position[1]]] = 1.0
+        return {a: one_hot.copy() for a in self.agents}
 
     def reset(self, seed: int | None = None, options: dict | None = None):
         # The dynamics are deterministic; the generator is kept by the book so
@@ -213,7 +234,10 @@ class CliffNavEnv(ParallelEnv):
 
     def render(self) -> str | np.ndarray | None:
         if self.render_mode is None:
-            raise ValueError("render() needs a render_mode; create the env with render_mode='ansi' or 'rgb_array'")
+            gymnasium.logger.warn(
+                "You are calling render method without specifying any render mode: create the env with render_mode='ansi' or 'rgb_array'"
+            )
+            return None
         args = (self.width, self.height, tuple(int(v) for v in self._position), self.start, self.goal, self._fell)
         if self.render_mode == "rgb_array":
             return render_rgb(*args)

@@ -63,8 +63,13 @@ def _local_description(dataset_id: str, root: PathLike | None) -> str:
 
 
 def unknown(dataset_id: str, root: PathLike | None = None) -> UnknownDatasetError:
+    """The error for an unknown ID, suggesting close IDs of the same namespace first (a typo rarely changes the task)."""
     candidates = sorted(set(DATASETS) | set(local_dataset_ids(root)))
-    close = difflib.get_close_matches(dataset_id, candidates, n=3, cutoff=0.4)
+    namespace = dataset_id.rpartition("/")[0]
+    same_namespace = [c for c in candidates if c.rpartition("/")[0] == namespace]
+    close = difflib.get_close_matches(dataset_id, same_namespace, n=3, cutoff=0.6) or difflib.get_close_matches(
+        dataset_id, candidates, n=3, cutoff=0.6
+    )
     hint = f" Did you mean {', '.join(repr(c) for c in close)}?" if close else ""
     return UnknownDatasetError(f"unknown dataset {dataset_id!r}.{hint} Known datasets: {', '.join(DATASETS)} (`ma-offline list`).")
 

@@ -91,7 +91,7 @@ def split_minari_dataset(minari_id: str, scenario: str, partition: str, *, root:
         state_space=env.state_space,
         observations={a: states[:, obs_idx[a]] for a in agents},
         actions={a: actions[:, act_idx[a]] for a in agents},
-        rewards=np.concatenate([ep["rewards"] for ep in episodes]).astype(np.float32),
+        rewards=np.concatenate([ep["rewards"] for ep in episodes]),  # exactly as Minari stores them
         next_observations={a: next_states[:, obs_idx[a]] for a in agents},
         terminations=np.concatenate([ep["terminations"] for ep in episodes]).astype(bool),
         truncations=np.concatenate([ep["truncations"] for ep in episodes]).astype(bool),

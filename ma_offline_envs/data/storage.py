@@ -288,7 +288,8 @@ def _stage(
             algorithm_name=algorithm_name,
             author="ma_offline_envs",
             author_email="ma_offline_envs@users.noreply.invalid",
-            code_permalink="datasets/ (recipes of the ma_offline_envs project)",
+            # `minari show` prints this next to a "minari download" line that cannot work for a dataset built here.
+            code_permalink=f"built locally by ma_offline_envs, not downloadable: rebuild with `ma-offline build {dataset_id} --force`",
             ref_min_score=ref_min_score,
             ref_max_score=ref_max_score,
             description=description,
@@ -418,7 +419,7 @@ def read_dataset(dataset_id: str, root: str | os.PathLike | None = None) -> Mult
         state_space=deserialize_space(ours["state_space"]),
         observations={a: cat([ep["observations"][a][:-1] for ep in raw]) for a in agents},
         actions=actions,
-        rewards=cat([ep["rewards"] for ep in raw]).astype(np.float32),
+        rewards=cat([ep["rewards"] for ep in raw]),  # as Minari stores them (float64); batches cast to float32 for torch
         next_observations={a: cat([ep["observations"][a][1:] for ep in raw]) for a in agents},
         terminations=cat([ep["terminations"] for ep in raw]).astype(bool),
         truncations=cat([ep["truncations"] for ep in raw]).astype(bool),

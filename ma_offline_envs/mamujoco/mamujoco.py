@@ -160,10 +160,14 @@ MuJoCo 4 stores it sparse, and the environment fails to build (`IndexError`).
 
 from __future__ import annotations
 
+import contextlib
 import functools
+import io
 import os
 import re
 import sys
+import warnings
+from collections.abc import Iterator
 from typing import Any
 
 import numpy as np
@@ -213,6 +217,41 @@ def agent_conf(scenario: str, partition: str) -> str | None:
     raise ValueError(f"unknown partition {partition!r} of {scenario}; partitions are {list(table)}{sized}")
 
 
+# MuJoCo warnings about the library's robot files that a user can do nothing about.
+_LIBRARY_WARNINGS = ("compiler attribute 'settotalmass' is deprecated",)
+# gymnasium-robotics prints this at import; it concerns its Adroit environments, which this package does not use.
+_ADROIT_NOTICE = "AdroitHandRelocateDense-v1"
+
+
+@contextlib.contextmanager
+def _quiet_mujoco() -> Iterator[None]:
+    """Build gymnasium-robotics' environment without its notices on stderr or MuJoCo's MUJOCO_LOG.TXT in the working folder.
+
+    MuJoCo warnings go through a handler for the block: the library's own known
+    ones are dropped, any other becomes a Python `RuntimeWarning` (MuJoCo's
+    default handler prints it and appends it to MUJOCO_LOG.TXT). What
+    gymnasium-robotics prints at import, other than its Adroit notice, is
+    passed on to stderr.
+    """
+    import mujoco
+
+    def forward(message: str) -> None:
+        if not message.startswith(_LIBRARY_WARNINGS):
+            warnings.warn(f"MuJoCo: {message}", RuntimeWarning, stacklevel=2)
+
+    previous = mujoco.get_mju_user_warning()
+    printed = io.StringIO()
+    mujoco.set_mju_user_warning(forward)
+    try:
+        with contextlib.redirect_stderr(printed):
+            import gymnasium_robotics  # noqa: F401  (its import prints the notice, once per process)
+        yield
+    finally:
+        mujoco.set_mju_user_warning(previous)
+        passed_on = [line for line in printed.getvalue().splitlines(keepends=True) if _ADROIT_NOTICE not in line]
+        sys.stderr.write("".join(passed_on))
+
+
 def human_render_available() -> bool:
     """Whether "human" can open a window here: on Linux it needs a display (without one GLFW aborts the process)."""
     return sys.platform != "linux" or bool(os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"))
@@ -254,10 +293,11 @@ class MaMuJoCoEnv(ParallelEnv):
         if render_mode in ("rgb_array", "depth_array") and not human_render_available():
             os.environ.setdefault("MUJOCO_GL", "egl")
 
-        # Imported here: gymnasium_robotics loads all of its environments (~0.1 s), which `import ma_offline_envs` must not pay.
-        from gymnasium_robotics import mamujoco_v1
+        with _quiet_mujoco():
+            # Imported here: gymnasium_robotics loads all of its environments (~0.1 s), which `import ma_offline_envs` must not pay.
+            from gymnasium_robotics import mamujoco_v1
 
-        self.mamujoco_env = mamujoco_v1.parallel_env(scenario, conf, agent_obsk=int(agent_obsk), render_mode=render_mode, **kwargs)
+            self.mamujoco_env = mamujoco_v1.parallel_env(scenario, conf, agent_obsk=int(agent_obsk), render_mode=render_mode, **kwargs)
         if conf is not None:
             # gymnasium-robotics orders the joints an agent observes by label, and gives three Pusher joints the same label
             # ("r_wrist_roll_joint"): their order then follows set iteration (memory addresses) and changes from one instance
@@ -273,7 +313,9 @@ class MaMuJoCoEnv(ParallelEnv):
         self.agent_obsk = int(agent_obsk)
         self.max_cycles = single.spec.max_episode_steps
         self.render_mode = render_mode
-        self.metadata = {**self.metadata, "render_fps": single.metadata["render_fps"]}
+        # The modes that work here: Gymnasium's checker opens each one the metadata lists, and "human" needs a display.
+        modes = [m for m in self.metadata["render_modes"] if m != "human" or human_render_available()]
+        self.metadata = {**self.metadata, "render_fps": single.metadata["render_fps"], "render_modes": modes}
 
         self.possible_agents = list(self.mamujoco_env.possible_agents)
         self.agents: list[str] = []
