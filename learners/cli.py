@@ -103,6 +103,37 @@ def register_commands(app: typer.Typer) -> None:
             summary += f", success {last['success_rate']:.2f}"
         console.print(f"step {last['step']}: {summary}; logs in {out}")
 
+    @app.command()
+    def create(
+        env_id: Annotated[str, typer.Argument(help="PettingZoo ID (e.g. ma_offline_envs/cliff_nav-v0) or 'module:callable'.")],
+        dataset_id: Annotated[str, typer.Option("--id", help="The new dataset's ID, namespace/name-vN.")],
+        episodes: Annotated[int, typer.Option(help="Episodes to record.")],
+        policy: Annotated[str, typer.Option(help="'random' or a run folder of `ma-offline train` (its trained learner acts).")] = "random",
+        env_kwarg: Annotated[
+            Optional[list[str]],  # noqa: UP045
+            typer.Option(help="Environment argument as KEY=VALUE (VALUE read as JSON if it parses); repeat."),
+        ] = None,
+        seed: Annotated[int, typer.Option(help="Recording seed (the same seed gives the same bytes).")] = 0,
+        root: Annotated[Optional[Path], typer.Option(help="Minari datasets folder.")] = None,  # noqa: UP045
+        force: Annotated[bool, typer.Option(help="Replace a dataset of that ID.")] = False,
+    ) -> None:
+        """Record a dataset of your own: any PettingZoo environment, a random or a trained policy."""
+        import learners
+        import ma_offline_envs
+
+        behavior = policy if policy == "random" else learners.load_run(Path(policy))
+        dataset = ma_offline_envs.create_dataset(
+            dataset_id,
+            env_id,
+            behavior,
+            episodes=episodes,
+            seed=seed,
+            env_kwargs=parse_env_kwargs(env_kwarg or []),
+            root=root,
+            overwrite=force,
+        )
+        console.print(f"[green]recorded[/] {dataset.dataset_id}: {dataset.num_episodes} episodes, {dataset.num_transitions} transitions")
+
     @app.command("compare-gridworld")
     def compare_gridworld(
         out: Annotated[Path, typer.Option(help="Output folder (per-run folders, results.md/.csv, curves PNGs).")] = Path(
@@ -173,6 +204,20 @@ def register_commands(app: typer.Typer) -> None:
 CONFIG_FILE_KEYS = {"preset", "train", "hyperparameters"}
 # written into config.json by a run; ignored when read back
 RUN_RECORD_KEYS = {"learner", "dataset", "learner_config", "run_identity", "extended_from_steps", "label"}
+
+
+def parse_env_kwargs(pairs: list[str]) -> dict:
+    """KEY=VALUE strings as keyword arguments; VALUE is JSON where it parses (7, [0, 1], true), else the string."""
+    kwargs = {}
+    for pair in pairs:
+        key, sep, value = pair.partition("=")
+        if not sep or not key.isidentifier():
+            raise ValueError(f"--env-kwarg takes KEY=VALUE, got {pair!r}")
+        try:
+            kwargs[key] = json.loads(value)
+        except json.JSONDecodeError:
+            kwargs[key] = value
+    return kwargs
 
 
 def default_run_dir(learner: str, dataset_id: str, seed: int, settings: dict) -> Path:

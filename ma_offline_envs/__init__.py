@@ -3,7 +3,9 @@
 Importing this package registers every environment in PettingZoo's registry
 (``pettingzoo.make("parallel", "ma_offline_envs/cliff_nav-v0")``) and its
 Gymnasium joint-MDP view (``gymnasium.make("ma_offline_envs/CliffNav-v0")``).
-Datasets load by ID: ``ma_offline_envs.load_dataset("cliffnav/random-v0")``;
+Datasets load by ID: ``ma_offline_envs.load_dataset("cliffnav/random-v0")``; your
+own are recorded from any PettingZoo parallel environment with
+``ma_offline_envs.create_dataset(id, env_id, policy, episodes=...)``;
 single-agent Minari MuJoCo datasets split among agents with
 ``ma_offline_envs.split_minari_dataset("mujoco/halfcheetah/medium-v0", "HalfCheetah", "2x3")``.
 """
@@ -15,6 +17,7 @@ from ma_offline_envs.registration import register_all
 register_all()
 
 from ma_offline_envs.data import (  # noqa: E402
+    DataCollector,
     DatasetCorruptedError,
     DatasetError,
     DatasetInfo,
@@ -25,18 +28,22 @@ from ma_offline_envs.data import (  # noqa: E402
     TransitionBatch,
     UnknownDatasetError,
     build_dataset,
+    create_dataset,
     delete_dataset,
     list_datasets,
     load_dataset,
     split_minari_dataset,
 )
-from ma_offline_envs.envs import default_action  # noqa: E402
+from ma_offline_envs.envs import default_action, make_parallel_env  # noqa: E402
 
 __all__ = [
     # environments
     "default_action",
+    "make_parallel_env",
     # datasets
     "build_dataset",
+    "create_dataset",
+    "DataCollector",
     "delete_dataset",
     "list_datasets",
     "load_dataset",

@@ -8,6 +8,28 @@ import numpy as np
 from gymnasium import spaces
 
 
+def make_parallel_env(env_id: str, **kwargs: Any) -> Any:
+    """A PettingZoo parallel environment from its registry ID or from a ``"module:callable"`` entry point.
+
+    Datasets record one of the two (with the keyword arguments) so that they
+    can rebuild the environment they were recorded in, ours or a third party's.
+    """
+    import importlib
+
+    import pettingzoo
+
+    if env_id in pettingzoo.parallel_registry:
+        return pettingzoo.make("parallel", env_id, **kwargs)
+    module, _, attr = env_id.partition(":")
+    if not attr:
+        raise ValueError(f"{env_id!r} is neither a registered PettingZoo ID nor a 'module:callable' entry point")
+    try:
+        factory = getattr(importlib.import_module(module), attr)
+    except (ImportError, AttributeError) as err:
+        raise ValueError(f"cannot import the environment entry point {env_id!r}: {err}") from None
+    return factory(**kwargs)
+
+
 def default_action(env: Any, agent: str) -> Any:
     """The action `agent` takes when it "does nothing" in `env`.
 

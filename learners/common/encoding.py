@@ -21,7 +21,10 @@ def encoded_dim(space: spaces.Space) -> int:
         return int(np.sum(space.nvec))
     if isinstance(space, spaces.Box):
         return int(np.prod(space.shape))
-    raise TypeError(f"cannot encode observations of space {space}")
+    raise TypeError(
+        f"the learners encode Discrete, MultiDiscrete and Box observations, not {space}: "
+        "flatten them before recording (e.g. supersuit.flatten_v0 or gymnasium.spaces.flatten)"
+    )
 
 
 def encode(space: spaces.Space, x: torch.Tensor) -> torch.Tensor:

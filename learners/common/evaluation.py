@@ -6,9 +6,8 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
-import pettingzoo
 
-import ma_offline_envs  # noqa: F401  (registers the environments)
+from ma_offline_envs import make_parallel_env  # importing ma_offline_envs registers the environments
 
 
 @dataclass(frozen=True)
@@ -30,10 +29,14 @@ class EvalResult:
 
 
 def evaluate(policy: Any, env_id: str, episodes: int = 10, seed: int = 0, env_kwargs: dict | None = None) -> EvalResult:
-    """`episodes` episodes with reset seeds seed, seed + 1, ...; team return and success per episode."""
+    """`episodes` episodes with reset seeds seed, seed + 1, ...; team return and success per episode.
+
+    `env_id` is a PettingZoo ID or a ``"module:callable"`` entry point, made with `env_kwargs`
+    (a dataset's own: ``evaluate(learner, dataset.pettingzoo_env_id, env_kwargs=dataset.env_kwargs)``).
+    """
     if episodes < 1:
         raise ValueError(f"episodes must be positive, got {episodes}")
-    env = pettingzoo.make("parallel", env_id, **(env_kwargs or {}))
+    env = make_parallel_env(env_id, **(env_kwargs or {}))
     returns, successes = [], []
     reports_success = False
     for k in range(episodes):

@@ -173,6 +173,8 @@ def train(
 ) -> list[dict[str, Any]]:
     """Train `learner` on `dataset`; returns the evaluation history (one row per evaluation).
 
+    Evaluation runs in the dataset's own environment with its recorded
+    arguments (`dataset.make_env()`), unless `env_id` names another.
     With `out_dir`, writes ``progress.csv``, ``config.json`` (with the learner's
     full hyperparameters and the run's identity) and ``checkpoint.pt`` there
     and, if `resume` and a checkpoint exists, continues from it, provided it is
@@ -195,6 +197,7 @@ def _train(
     progress: bool,
     run_config: dict[str, Any] | None,
 ) -> list[dict[str, Any]]:
+    env_kwargs = dataset.env_kwargs if env_id is None else {}  # the dataset's own environment, with its arguments
     env_id = env_id or dataset.pettingzoo_env_id
     rng = np.random.default_rng(config.seed)
     history: list[dict[str, Any]] = []
@@ -226,7 +229,7 @@ def _train(
         if bar is not None:
             bar.advance(bar.task_ids[0])
         if step % config.eval_every == 0 or step == config.steps:
-            result = evaluate(learner, env_id, config.eval_episodes, seed=config.eval_seed)
+            result = evaluate(learner, env_id, config.eval_episodes, seed=config.eval_seed, env_kwargs=env_kwargs)
             losses = {key: float(value) for key, value in metrics.items()}  # the only host sync of the update's numbers
             row = {"step": step, "return_mean": result.mean, "return_std": result.std, "success_rate": result.success_rate, **losses}
             history.append(row)

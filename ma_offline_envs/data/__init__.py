@@ -1,11 +1,14 @@
 """Offline multi-agent datasets: the dataset object, storage and recipes."""
 
 from ma_offline_envs.data.api import DatasetInfo, build_dataset, delete_dataset, list_datasets, load_dataset
+from ma_offline_envs.data.collect import DataCollector
+from ma_offline_envs.data.create import create_dataset
 from ma_offline_envs.data.dataset import Episode, MultiAgentDataset, TorchBatch, TransitionBatch
 from ma_offline_envs.data.errors import DatasetCorruptedError, DatasetError, DatasetVersionError, UnknownDatasetError
 from ma_offline_envs.data.split import split_minari_dataset
 
 __all__ = [
+    "DataCollector",
     "DatasetCorruptedError",
     "DatasetError",
     "DatasetInfo",
@@ -16,6 +19,7 @@ __all__ = [
     "TransitionBatch",
     "UnknownDatasetError",
     "build_dataset",
+    "create_dataset",
     "delete_dataset",
     "list_datasets",
     "load_dataset",

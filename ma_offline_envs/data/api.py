@@ -146,6 +146,7 @@ def build_dataset(
         state_space=joint.state_space,
         default_actions=defaults,
         recipe={"id": recipe.dataset_id, "seed": seed, "episodes": count, "params": recipe.params},
+        env_kwargs=recipe.env_kwargs,
         root=root,
         overwrite=force,
         **_split_references(recipe),

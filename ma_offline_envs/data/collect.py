@@ -1,11 +1,23 @@
-"""Rolling out behavior policies in a parallel environment into `Episode`s."""
+"""Recording episodes of any PettingZoo parallel environment: `DataCollector` and `rollout`.
+
+`DataCollector` is the multi-agent counterpart of Minari's single-agent
+``DataCollector``: wrap a parallel environment, step it with any policy, and
+every finished episode is kept as an `Episode` (per-agent observations and
+actions, team reward, terminations, truncations, the global state, behavior
+labels, success where the environment reports ``is_success``). The recipes of
+this package record their datasets through it, and so does `create_dataset`.
+"""
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Callable, Iterable
+from typing import Any
 
 import numpy as np
+from gymnasium import spaces
 from pettingzoo import ParallelEnv
+from pettingzoo.utils import BaseParallelWrapper
 
 from ma_offline_envs.data.dataset import Episode
 
@@ -18,39 +30,113 @@ def episode_seeds(seed: int, count: int) -> list[int]:
     return [int(s) for s in np.random.SeedSequence(seed).generate_state(count)]
 
 
+def has_state(env: ParallelEnv) -> bool:
+    """Whether `env` offers a global state (``state()`` and ``state_space``)."""
+    try:
+        env.state()
+    except (NotImplementedError, AttributeError):
+        return False
+    return getattr(env, "state_space", None) is not None
+
+
+def joint_state_space(env: ParallelEnv) -> spaces.Space:
+    """The environment's state space, or, without one, the space of the agents' flattened observations side by side."""
+    if has_state(env):
+        return env.state_space
+    parts = [spaces.flatten_space(env.observation_space(a)) for a in env.possible_agents]
+    return spaces.Box(np.concatenate([p.low for p in parts]), np.concatenate([p.high for p in parts]), dtype=np.float64)
+
+
+class DataCollector(BaseParallelWrapper):
+    """Records every episode stepped through it; `episodes` holds the finished ones.
+
+    ``behavior`` labels each agent's part of the joint action (e.g.
+    ``{"agent_0": "medium", "agent_1": "expert"}``) for the episodes that start
+    after it is set. Without a global state in the environment, the state is
+    the agents' flattened observations side by side. Every agent must act at
+    every step until the episode ends for all (the datasets hold joint
+    transitions); an environment whose agents leave one by one is refused.
+    """
+
+    def __init__(self, env: ParallelEnv, behavior: dict[str, str] | str = "unlabelled"):
+        super().__init__(env)
+        self.behavior = behavior
+        self.episodes: list[Episode] = []
+        self._with_state = has_state(env)
+        self._open: dict[str, Any] | None = None
+
+    def _state(self, observations: dict[str, Any]) -> np.ndarray:
+        if self._with_state:
+            return np.asarray(self.env.state())
+        flat = [spaces.flatten(self.env.observation_space(a), observations[a]) for a in self.env.possible_agents]
+        return np.concatenate(flat).astype(np.float64)
+
+    def reset(self, seed: int | None = None, options: dict | None = None):
+        observations, infos = self.env.reset(seed=seed, options=options)
+        agents = list(self.env.possible_agents)
+        labels = self.behavior if isinstance(self.behavior, dict) else {a: self.behavior for a in agents}
+        missing = [a for a in agents if a not in labels]
+        if missing:
+            raise ValueError(f"behavior labels are missing for {missing}")
+        self._open = {
+            "seed": seed,
+            "behavior": {a: str(labels[a]) for a in agents},
+            "observations": {a: [observations[a]] for a in agents},
+            "actions": {a: [] for a in agents},
+            "states": [self._state(observations)],
+            "rewards": [],
+            "terminations": [],
+            "truncations": [],
+            "success": [],
+        }
+        return observations, infos
+
+    def step(self, actions: dict[str, Any]):
+        if self._open is None:
+            raise RuntimeError("call reset() before step()")
+        observations, rewards, terminations, truncations, infos = self.env.step(actions)
+        record, agents = self._open, list(self.env.possible_agents)
+        if self.env.agents and set(self.env.agents) != set(agents):
+            gone = sorted(set(agents) - set(self.env.agents))
+            raise ValueError(f"agents {gone} left the episode before the others; a multi-agent dataset needs every agent at every step")
+        for a in agents:
+            record["observations"][a].append(observations[a])
+            record["actions"][a].append(actions[a])
+        record["states"].append(self._state(observations))
+        record["rewards"].append(rewards[agents[0]])
+        record["terminations"].append(any(terminations.values()))
+        record["truncations"].append(any(truncations.values()) and not any(terminations.values()))
+        record["success"] = [info["is_success"] for info in infos.values() if "is_success" in info]
+        if not self.env.agents:
+            self._finish()
+        return observations, rewards, terminations, truncations, infos
+
+    def _finish(self) -> None:
+        record, self._open = self._open, None
+        self.episodes.append(
+            Episode(
+                index=len(self.episodes),
+                seed=record["seed"],
+                behavior=record["behavior"],
+                observations={a: np.asarray(v) for a, v in record["observations"].items()},
+                actions={a: np.asarray(v) for a, v in record["actions"].items()},
+                rewards=np.asarray(record["rewards"], dtype=np.float64),
+                terminations=np.asarray(record["terminations"], dtype=bool),
+                truncations=np.asarray(record["truncations"], dtype=bool),
+                states=np.asarray(record["states"]),
+                success=bool(any(record["success"])) if record["success"] else None,
+            )
+        )
+
+
 def rollout(env: ParallelEnv, policy: JointPolicy, seed: int, behavior: dict[str, str], index: int) -> Episode:
     """One episode; `seed` seeds both the reset and the policy's generator."""
+    collector = DataCollector(env, behavior)
     rng = np.random.default_rng(seed)
-    obs, _ = env.reset(seed=seed)
-    agents = list(env.possible_agents)
-    observations = {a: [obs[a]] for a in agents}
-    actions: dict[str, list] = {a: [] for a in agents}
-    states = [env.state()]
-    rewards, terminations, truncations = [], [], []
-    flags: list[bool] = []
+    observations, _ = collector.reset(seed=seed)
     while env.agents:
-        joint = policy(obs, rng)
-        obs, reward, terminated, truncated, infos = env.step(joint)
-        for a in agents:
-            observations[a].append(obs[a])
-            actions[a].append(joint[a])
-        states.append(env.state())
-        rewards.append(reward[agents[0]])
-        terminations.append(any(terminated.values()))
-        truncations.append(any(truncated.values()) and not any(terminated.values()))
-        flags = [info["is_success"] for info in infos.values() if "is_success" in info]
-    return Episode(
-        index=index,
-        seed=seed,
-        behavior=dict(behavior),
-        observations={a: np.asarray(v) for a, v in observations.items()},
-        actions={a: np.asarray(v) for a, v in actions.items()},
-        rewards=np.asarray(rewards, dtype=np.float64),
-        terminations=np.asarray(terminations, dtype=bool),
-        truncations=np.asarray(truncations, dtype=bool),
-        states=np.asarray(states),
-        success=bool(any(flags)) if flags else None,
-    )
+        observations, *_ = collector.step(policy(observations, rng))
+    return dataclasses.replace(collector.episodes[-1], index=index)
 
 
 def collect(

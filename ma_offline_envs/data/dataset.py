@@ -206,6 +206,17 @@ class MultiAgentDataset:
         return str(env_id)
 
     @property
+    def env_kwargs(self) -> dict[str, Any]:
+        """The keyword arguments of the environment the data came from (grid size, MuJoCo options, ...)."""
+        return dict(self.metadata.get("ma_offline_envs", {}).get("env_kwargs") or {})
+
+    def make_env(self, **overrides: Any) -> Any:
+        """The PettingZoo parallel environment the data came from, with its recorded arguments (`overrides` win)."""
+        from ma_offline_envs.envs import make_parallel_env
+
+        return make_parallel_env(self.pettingzoo_env_id, **{**self.env_kwargs, **overrides})
+
+    @property
     def episode_success(self) -> np.ndarray | None:
         """Per episode, whether it ended in success (the grid world: reached the goal); None if not recorded."""
         stored = self.metadata.get("ma_offline_envs", {}).get("episode_success")

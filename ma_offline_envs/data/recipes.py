@@ -40,6 +40,7 @@ class Recipe:
     reference_scores: Callable[[], dict[str, float]]  # ref_min_score, ref_max_score, ...
     canonical_seed: int = 0
     params: dict[str, Any] = field(default_factory=dict)
+    env_kwargs: dict[str, Any] = field(default_factory=dict)  # recorded: `make_env()` rebuilds the environment with them
 
     def variant_id(self, seed: int | None) -> str:
         """The ID that stores this recipe's dataset for `seed`."""
@@ -78,10 +79,14 @@ def _uniform_random(env) -> Callable[[dict, np.random.Generator], dict]:
     return act
 
 
+# The paper's grid, spelled out so that every dataset says which grid it was recorded on.
+CLIFF_NAV_ENV = {"width": 6, "height": 4, "start": [0, 0], "goal": [5, 3], "max_cycles": 30}
+
+
 def _cliff_nav_random(seed: int, episodes: int, progress: Progress) -> list[Episode]:
     from ma_offline_envs.cliff_nav import parallel_env
 
-    env = parallel_env()
+    env = parallel_env(**CLIFF_NAV_ENV)
     labels = {a: "uniform-random" for a in env.possible_agents}
     policy = _uniform_random(env)
     return collect(env, ((labels, policy) for _ in range(episodes)), episode_seeds(seed, episodes), progress)
@@ -115,7 +120,7 @@ def _cliff_nav_references() -> dict[str, float]:
     random_episodes = _cliff_nav_random(seed=2**31 - 1, episodes=1000, progress=lambda: None)
     return {
         "ref_min_score": float(np.mean([ep.episode_return for ep in random_episodes])),
-        "ref_max_score": cliff_nav_optimal_return(),
+        "ref_max_score": cliff_nav_optimal_return(**CLIFF_NAV_ENV),
     }
 
 
@@ -139,6 +144,7 @@ _add(
         episodes=100,
         build=_cliff_nav_random,
         reference_scores=_cliff_nav_references,
+        env_kwargs=CLIFF_NAV_ENV,
     )
 )
 _add(
@@ -154,6 +160,7 @@ _add(
         episodes=1000,
         build=_cliff_nav_random,
         reference_scores=_cliff_nav_references,
+        env_kwargs=CLIFF_NAV_ENV,
     )
 )
 
@@ -266,6 +273,7 @@ def _add_mamujoco(task: str, kind: str) -> None:
                 "action_noise_std": 0.0 if kind == "random" else ACTION_NOISE_STD,
                 "assignment": "balanced over all per-agent assignments, shuffled in blocks" if kind == "medium-expert" else "coordinated",
             },
+            env_kwargs={"max_cycles": MAMUJOCO_MAX_STEPS},
         )
     )
 

@@ -37,6 +37,7 @@ from typing import Any
 import minari
 import numpy as np
 from gymnasium import spaces
+from gymnasium.envs.registration import EnvSpec
 from minari.data_collector import EpisodeBuffer
 from minari.namespace import create_namespace, list_local_namespaces
 from minari.serialization import deserialize_space, serialize_space
@@ -58,6 +59,21 @@ DATA_FILE = "main_data.hdf5"
 STAGING_DIR = ".ma_offline_staging"
 # Minari's grammar, ``[namespace/]name-vN``, with every part a plain file name: no "", "." or "..", no leading dot.
 DATASET_ID = re.compile(r"(?:[A-Za-z0-9_][A-Za-z0-9_.-]*/)*[A-Za-z0-9_][A-Za-z0-9_.-]*-v\d+")
+# Our metadata keys (under METADATA_KEY), documented in datasets/README.md; "episode_success" is optional.
+REQUIRED_KEYS = (
+    "format_version",
+    "package_version",
+    "agents",
+    "pettingzoo_env_id",
+    "env_kwargs",
+    "state_key",
+    "state_space",
+    "default_actions",
+    "recipe",
+    "episode_behavior",
+    "reference_scores",
+    "checksum",
+)
 # Minari's top-level metadata that changes what a learner trains on or is evaluated in; all of ours is covered too.
 MANIFEST_MINARI_FIELDS = (
     "dataset_id",
@@ -191,20 +207,30 @@ def write_dataset(
     dataset_id: str,
     episodes: Sequence[Episode],
     *,
-    env_id: str,
-    pettingzoo_env_id: str,
+    env_id: str | EnvSpec | None,
+    pettingzoo_env_id: str | None,
     algorithm_name: str,
     description: str,
-    ref_min_score: float,
-    ref_max_score: float,
+    ref_min_score: float | None,
+    ref_max_score: float | None,
     state_space: spaces.Space,
     default_actions: dict[str, Any],
     recipe: dict[str, Any],
     reference_scores: dict[str, float] | None = None,
+    env_kwargs: dict[str, Any] | None = None,
+    observation_space: spaces.Dict | None = None,
+    action_space: spaces.Dict | None = None,
     root: str | os.PathLike | None = None,
     overwrite: bool = False,
 ) -> Path:
-    """Write `episodes` as the Minari dataset `dataset_id`, atomically; returns its folder."""
+    """Write `episodes` as the Minari dataset `dataset_id`, atomically; returns its folder.
+
+    `env_id` is the Gymnasium joint-MDP view Minari records (`recover_environment`),
+    None for an environment without one; `pettingzoo_env_id` (a registry ID or
+    ``"module:callable"``) and `env_kwargs` rebuild the environment the data
+    came from (`MultiAgentDataset.make_env`). Without `env_id`, pass the joint
+    `observation_space` and `action_space` (`Dict`s keyed by agent).
+    """
     from ma_offline_envs import __version__
 
     root = ensure_writable(root)
@@ -239,6 +265,9 @@ def write_dataset(
                     default_actions=default_actions,
                     recipe=recipe,
                     reference_scores=reference_scores,
+                    env_kwargs=env_kwargs or {},
+                    observation_space=observation_space,
+                    action_space=action_space,
                 )
                 namespace = minari.storage.local.parse_dataset_id(dataset_id)[0]
                 with _minari_root(root):
@@ -266,16 +295,19 @@ def _stage(
     agents: list[str],
     package_version: str,
     *,
-    env_id: str,
-    pettingzoo_env_id: str,
+    env_id: str | EnvSpec | None,
+    pettingzoo_env_id: str | None,
     algorithm_name: str,
     description: str,
-    ref_min_score: float,
-    ref_max_score: float,
+    ref_min_score: float | None,
+    ref_max_score: float | None,
     state_space: spaces.Space,
     default_actions: dict[str, Any],
     recipe: dict[str, Any],
     reference_scores: dict[str, float] | None,
+    env_kwargs: dict[str, Any],
+    observation_space: spaces.Dict | None,
+    action_space: spaces.Dict | None,
 ) -> None:
     """Create the dataset in `staging` with Minari, then add our metadata and its checksums."""
     with _minari_root(staging), warnings.catch_warnings():
@@ -285,6 +317,8 @@ def _stage(
             buffer=[_episode_buffer(ep, i) for i, ep in enumerate(episodes)],
             env=env_id,
             eval_env=env_id,
+            observation_space=observation_space,  # needed where there is no Gymnasium view (env_id None)
+            action_space=action_space,
             algorithm_name=algorithm_name,
             author="ma_offline_envs",
             author_email="ma_offline_envs@users.noreply.invalid",
@@ -301,13 +335,17 @@ def _stage(
             "package_version": package_version,
             "agents": agents,
             "pettingzoo_env_id": pettingzoo_env_id,
+            "env_kwargs": env_kwargs,
             "state_key": "state",
             "state_space": serialize_space(state_space),
             "default_actions": default_actions,
             "recipe": recipe,
             "episode_behavior": {a: [ep.behavior[a] for ep in episodes] for a in agents},
             **({"episode_success": [bool(ep.success) for ep in episodes]} if episodes[0].success is not None else {}),
-            "reference_scores": {"ref_min_score": ref_min_score, "ref_max_score": ref_max_score, **(reference_scores or {})},
+            "reference_scores": {
+                **({} if ref_min_score is None else {"ref_min_score": ref_min_score, "ref_max_score": ref_max_score}),
+                **(reference_scores or {}),
+            },
         }
         raw = made.storage.read_raw_metadata(made.storage.data_path)
         as_stored = json.loads(json.dumps({**raw, METADATA_KEY: ours}))  # the digest is of what JSON reads back
@@ -346,6 +384,9 @@ def check_dataset(dataset_id: str, root: str | os.PathLike | None = None) -> dic
             f"{dataset_id} has dataset format version {ours.get('format_version')!r} (written by ma_offline_envs "
             f"{ours.get('package_version', '?')}); this version reads format {FORMAT_VERSION}: {rebuild}"
         )
+    missing = [key for key in REQUIRED_KEYS if key not in ours]
+    if missing:
+        raise DatasetCorruptedError(f"{dataset_id}: its {METADATA_KEY!r} metadata lacks {missing} (see datasets/README.md); {rebuild}")
     if metadata.get("minari_version") not in minari.supported_dataset_versions:
         raise DatasetVersionError(
             f"{dataset_id} was written by Minari {metadata.get('minari_version')!r}, "
