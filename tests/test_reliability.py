@@ -173,24 +173,17 @@ def test_a_run_folder_has_one_writer(tmp_path):
     spec = learners.LearnerSpec.from_dataset(dataset)
     out = tmp_path / "run"
     out.mkdir()
+
+    def train():
+        config = learners.TrainConfig(steps=2, eval_every=1, eval_episodes=1)
+        learners.train(learners.make("i-bcq", spec), dataset, config, learner_name="i-bcq", out_dir=out)
+
     with try_lock(out / ".lock") as held:  # another process training there
         assert held
         with pytest.raises(RunMismatchError, match="in use by another training process"):
-            learners.train(
-                learners.make("i-bcq", spec),
-                dataset,
-                learners.TrainConfig(steps=2, eval_every=1, eval_episodes=1),
-                learner_name="i-bcq",
-                out_dir=out,
-            )
+            train()
     (out / ".checkpoint.pt.123.abcd.tmp").write_bytes(b"half")  # left by a killed writer
-    learners.train(
-        learners.make("i-bcq", spec),
-        dataset,
-        learners.TrainConfig(steps=2, eval_every=1, eval_episodes=1),
-        learner_name="i-bcq",
-        out_dir=out,
-    )
+    train()
     assert not list(out.glob(".*.tmp")) and (out / "checkpoint.pt").is_file()
 
 

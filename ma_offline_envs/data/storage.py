@@ -239,6 +239,39 @@ def write_dataset(
     if final.exists() and not overwrite:
         raise DatasetError(f"{dataset_id} already exists at {final}; pass overwrite=True (CLI: --force) to rebuild it")
     agents = list(episodes[0].observations)
+    minari_fields = {
+        "env": env_id,
+        "eval_env": env_id,
+        "observation_space": observation_space,  # needed where there is no Gymnasium view (env_id None)
+        "action_space": action_space,
+        "algorithm_name": algorithm_name,
+        "author": "ma_offline_envs",
+        "author_email": "ma_offline_envs@users.noreply.invalid",
+        # `minari show` prints this next to a "minari download" line that cannot work for a dataset built here.
+        "code_permalink": f"built locally by ma_offline_envs, not downloadable: rebuild with `ma-offline build {dataset_id} --force`",
+        "ref_min_score": ref_min_score,
+        "ref_max_score": ref_max_score,
+        "description": description,
+        "data_format": "hdf5",
+        "requirements": [f"ma_offline_envs=={__version__}"],
+    }
+    ours = {
+        "format_version": FORMAT_VERSION,
+        "package_version": __version__,
+        "agents": agents,
+        "pettingzoo_env_id": pettingzoo_env_id,
+        "env_kwargs": env_kwargs or {},
+        "state_key": "state",
+        "state_space": serialize_space(state_space),
+        "default_actions": default_actions,
+        "recipe": recipe,
+        "episode_behavior": {a: [ep.behavior[a] for ep in episodes] for a in agents},
+        **({"episode_success": [bool(ep.success) for ep in episodes]} if episodes[0].success is not None else {}),
+        "reference_scores": {
+            **({} if ref_min_score is None else {"ref_min_score": ref_min_score, "ref_max_score": ref_max_score}),
+            **(reference_scores or {}),
+        },
+    }
     staging_root = root / STAGING_DIR
     try:
         staging_root.mkdir(exist_ok=True)
@@ -249,26 +282,7 @@ def write_dataset(
         with try_lock(lock):  # a fresh name: always ours
             staging = staging_root / token
             try:
-                _stage(
-                    dataset_id,
-                    episodes,
-                    staging,
-                    agents,
-                    __version__,
-                    env_id=env_id,
-                    pettingzoo_env_id=pettingzoo_env_id,
-                    algorithm_name=algorithm_name,
-                    description=description,
-                    ref_min_score=ref_min_score,
-                    ref_max_score=ref_max_score,
-                    state_space=state_space,
-                    default_actions=default_actions,
-                    recipe=recipe,
-                    reference_scores=reference_scores,
-                    env_kwargs=env_kwargs or {},
-                    observation_space=observation_space,
-                    action_space=action_space,
-                )
+                _stage(dataset_id, episodes, staging, minari_fields, ours)
                 namespace = minari.storage.local.parse_dataset_id(dataset_id)[0]
                 with _minari_root(root):
                     if namespace is not None and namespace not in list_local_namespaces():
@@ -288,74 +302,22 @@ def write_dataset(
     return final
 
 
-def _stage(
-    dataset_id: str,
-    episodes: Sequence[Episode],
-    staging: Path,
-    agents: list[str],
-    package_version: str,
-    *,
-    env_id: str | EnvSpec | None,
-    pettingzoo_env_id: str | None,
-    algorithm_name: str,
-    description: str,
-    ref_min_score: float | None,
-    ref_max_score: float | None,
-    state_space: spaces.Space,
-    default_actions: dict[str, Any],
-    recipe: dict[str, Any],
-    reference_scores: dict[str, float] | None,
-    env_kwargs: dict[str, Any],
-    observation_space: spaces.Dict | None,
-    action_space: spaces.Dict | None,
-) -> None:
-    """Create the dataset in `staging` with Minari, then add our metadata and its checksums."""
+def _stage(dataset_id: str, episodes: Sequence[Episode], staging: Path, minari_fields: dict[str, Any], ours: dict[str, Any]) -> None:
+    """Create the dataset in `staging` with Minari, then add our metadata (`ours`) and its checksums."""
     with _minari_root(staging), warnings.catch_warnings():
         warnings.simplefilter("ignore")  # Minari warns about unset optional fields
         made = minari.create_dataset_from_buffers(
-            dataset_id=dataset_id,
-            buffer=[_episode_buffer(ep, i) for i, ep in enumerate(episodes)],
-            env=env_id,
-            eval_env=env_id,
-            observation_space=observation_space,  # needed where there is no Gymnasium view (env_id None)
-            action_space=action_space,
-            algorithm_name=algorithm_name,
-            author="ma_offline_envs",
-            author_email="ma_offline_envs@users.noreply.invalid",
-            # `minari show` prints this next to a "minari download" line that cannot work for a dataset built here.
-            code_permalink=f"built locally by ma_offline_envs, not downloadable: rebuild with `ma-offline build {dataset_id} --force`",
-            ref_min_score=ref_min_score,
-            ref_max_score=ref_max_score,
-            description=description,
-            data_format="hdf5",
-            requirements=[f"ma_offline_envs=={package_version}"],
+            dataset_id=dataset_id, buffer=[_episode_buffer(ep, i) for i, ep in enumerate(episodes)], **minari_fields
         )
-        ours = {
-            "format_version": FORMAT_VERSION,
-            "package_version": package_version,
-            "agents": agents,
-            "pettingzoo_env_id": pettingzoo_env_id,
-            "env_kwargs": env_kwargs,
-            "state_key": "state",
-            "state_space": serialize_space(state_space),
-            "default_actions": default_actions,
-            "recipe": recipe,
-            "episode_behavior": {a: [ep.behavior[a] for ep in episodes] for a in agents},
-            **({"episode_success": [bool(ep.success) for ep in episodes]} if episodes[0].success is not None else {}),
-            "reference_scores": {
-                **({} if ref_min_score is None else {"ref_min_score": ref_min_score, "ref_max_score": ref_max_score}),
-                **(reference_scores or {}),
-            },
-        }
         raw = made.storage.read_raw_metadata(made.storage.data_path)
         as_stored = json.loads(json.dumps({**raw, METADATA_KEY: ours}))  # the digest is of what JSON reads back
-        ours["checksum"] = {
+        checksum = {
             "algorithm": "sha256",
             "file": DATA_FILE,
             "digest": file_sha256(staging / dataset_id / "data" / DATA_FILE),
             "metadata_digest": manifest_digest(as_stored),
         }
-        made.storage.update_metadata({METADATA_KEY: ours})
+        made.storage.update_metadata({METADATA_KEY: {**ours, "checksum": checksum}})
 
 
 def read_metadata(dataset_id: str, root: str | os.PathLike | None = None) -> dict[str, Any]:
