@@ -11,6 +11,7 @@ from typing import Annotated, Optional
 import typer
 from rich.console import Console
 from rich.markdown import Markdown
+from rich.markup import escape
 from rich.table import Table
 
 console = Console()
@@ -162,8 +163,16 @@ def register_commands(app: typer.Typer) -> None:
         eval_episodes: Annotated[int, typer.Option(help="Episodes per evaluation.")] = 3,
         ablations: Annotated[bool, typer.Option(help="Also run the three CAST-BCQ ablations on the first dataset.")] = True,
         workers: Annotated[int, typer.Option(help="Parallel processes (one thread each).")] = _default_workers(),
+        backend: Annotated[str, typer.Option(help="'local' (a process pool) or 'ray' (one Ray task per run).")] = "local",
+        address: Annotated[
+            Optional[str],  # noqa: UP045
+            typer.Option(help="Ray cluster to join ('auto' after `ray start --head`); default: a local Ray instance."),
+        ] = None,
+        cpus_per_run: Annotated[float, typer.Option(help="Ray: CPUs one run reserves.")] = 1.0,
+        gpus_per_run: Annotated[float, typer.Option(help="Ray: GPUs one run reserves.")] = 0.0,
     ) -> None:
         """The paper's Table 2: learners x datasets x seeds, curves, raw and normalized tables; resumable."""
+        from learners.experiments.runs import RunsFailed
         from learners.experiments.sweep import LEARNERS, MEDIUM_EXPERT, SweepConfig, markdown_table, run_sweep
 
         datasets = tuple(dataset) if dataset else MEDIUM_EXPERT
@@ -178,11 +187,19 @@ def register_commands(app: typer.Typer) -> None:
                 eval_episodes=eval_episodes,
                 ablations_on=datasets[0] if ablations else None,
                 workers=workers,
+                backend=backend,
+                ray_address=address,
+                cpus_per_run=cpus_per_run,
+                gpus_per_run=gpus_per_run,
             )
         except ValueError as err:
             console.print(f"[bold red]error:[/] {err}")
             raise typer.Exit(1) from None
-        results = run_sweep(out, config)
+        try:
+            results = run_sweep(out, config)
+        except RunsFailed as err:
+            console.print(f"[bold red]error:[/] {escape(str(err))}; the finished runs' tables are in {out}", soft_wrap=True)
+            raise typer.Exit(1) from None
         console.print(Markdown(markdown_table(results, config)))
         console.print(f"table: {out / 'results.md'}; curves: {out}/curves-*.png")
 

@@ -15,7 +15,8 @@ import signal
 import sys
 import threading
 import time
-from collections.abc import Iterable
+import traceback
+from collections.abc import Iterator
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, field
 from importlib.metadata import PackageNotFoundError, version
@@ -30,6 +31,8 @@ if TYPE_CHECKING:
     from ma_offline_envs import MultiAgentDataset
 
 PR_SET_PDEATHSIG = 1  # prctl option, <linux/prctl.h>
+ERROR_LOG = "error.log"
+BACKENDS = ("local", "ray")
 
 
 @dataclass(frozen=True)
@@ -116,27 +119,84 @@ def die_with_parent() -> None:
     threading.Thread(target=watch, daemon=True).start()
 
 
-def execute_all(runs: list[Run], workers: int = 1, progress: bool = True, title: str = "runs") -> Iterable[dict[str, Any]]:
-    """Yield each run's summary in order, `workers` processes at a time, with a progress bar."""
+class RunsFailed(RuntimeError):
+    """Some runs of a sweep failed; the others finished and their results were written."""
+
+
+def _attempt(run: Run) -> tuple[dict[str, Any] | None, str | None]:
+    """(summary, None), or (None, the failure's last line) with the traceback in the run folder's error.log."""
+    try:
+        return execute(run), None
+    except Exception as err:  # one run's failure must not end the others
+        folder = Path(run.out_dir)
+        folder.mkdir(parents=True, exist_ok=True)
+        (folder / ERROR_LOG).write_text(traceback.format_exc())
+        return None, f"{type(err).__name__}: {err}"
+
+
+def execute_all(
+    runs: list[Run],
+    workers: int = 1,
+    progress: bool = True,
+    title: str = "runs",
+    backend: str = "local",
+    ray_options: dict[str, Any] | None = None,
+) -> Iterator[dict[str, Any]]:
+    """Yield the summary of every run that succeeds, in order, `workers` at a time, with a progress bar.
+
+    A failed run does not stop the others: its traceback goes to its folder's
+    ``error.log``; once all have ended, `RunsFailed` names the failed ones (run
+    the same command again to retry just those: finished runs return at once).
+    `backend` "local" uses a process pool of `workers`; "ray" sends each run to
+    Ray as a task (see `learners.experiments.ray_backend`), with `ray_options`
+    ``address``, ``cpus_per_run``, ``gpus_per_run``.
+    """
     from rich.console import Console
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
     import ma_offline_envs
 
+    if backend not in BACKENDS:
+        raise ValueError(f"backend must be one of {BACKENDS}, got {backend!r}")
     for dataset_id, seed in dict.fromkeys((run.dataset_id, run.dataset_seed) for run in runs):
         ma_offline_envs.load_dataset(dataset_id, seed=seed, progress=progress)  # build each one once, before workers read them
-    columns = (TextColumn(f"[bold]{title}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn())
-    with Progress(*columns, console=Console(stderr=True), disable=not progress) as bar:
+    console = Console(stderr=True)
+    columns = (TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn())
+    failed: list[tuple[Run, str]] = []
+    with Progress(*columns, console=console, disable=not progress) as bar:
         task = bar.add_task(title, total=len(runs))
-        if workers <= 1:
-            for run in runs:
-                yield execute(run)
-                bar.advance(task)
-            return
+
+        def describe(done: int) -> str:
+            running = min(workers, len(runs) - done)
+            return f"{title} (running {running}, failed {len(failed)})"
+
+        bar.update(task, description=describe(0))
+        for done, (run, (summary, error)) in enumerate(zip(runs, _outcomes(runs, workers, backend, ray_options or {}), strict=True), 1):
+            if error is not None:
+                failed.append((run, error))
+                console.print(
+                    f"[red]failed[/] {run.label} on {run.dataset_id} seed {run.seed}: {error} (traceback: {run.out_dir}/{ERROR_LOG})"
+                )
+            bar.update(task, advance=1, description=describe(done))
+            if summary is not None:
+                yield summary
+    if failed:
+        names = "; ".join(f"{run.label} on {run.dataset_id} seed {run.seed}: {error}" for run, error in failed)
+        raise RunsFailed(f"{len(failed)} of {len(runs)} runs failed ({names}); tracebacks in each run's {ERROR_LOG}")
+
+
+def _outcomes(runs: list[Run], workers: int, backend: str, ray_options: dict[str, Any]) -> Iterator[tuple[dict | None, str | None]]:
+    """Each run's (summary, error), in order."""
+    if backend == "ray":
+        from learners.experiments.ray_backend import ray_outcomes
+
+        local_cpus = max(1, math.ceil(workers * ray_options.get("cpus_per_run", 1)))  # a local instance runs `workers` at a time
+        yield from ray_outcomes(runs, _attempt, local_cpus=local_cpus, **ray_options)
+    elif workers <= 1:
+        yield from map(_attempt, runs)
+    else:
         with ProcessPoolExecutor(max_workers=workers, initializer=die_with_parent) as pool:
-            for result in pool.map(execute, runs):
-                yield result
-                bar.advance(task)
+            yield from pool.map(_attempt, runs)
 
 
 def versions() -> dict[str, str]:

@@ -27,7 +27,7 @@ import numpy as np
 
 from learners.common.config import TRAIN_PRESETS
 from learners.common.training import TrainConfig
-from learners.experiments.runs import Run, execute_all, plot_curves, slug, versions
+from learners.experiments.runs import BACKENDS, Run, execute_all, plot_curves, slug, versions
 
 LEARNERS = {"cast-bcq": "CAST-BCQ", "bcq": "BCQ", "i-bcq": "I-BCQ", "mabcq": "MABCQ", "icq-ma": "ICQ-MA"}
 ABLATIONS = {"CAST-BCQ w/o CSAA": {"csaa": False}, "CAST-BCQ w/o ST": {"subteams": False}, "CAST-BCQ w/o CD": {"clipped_double_q": False}}
@@ -48,7 +48,11 @@ class SweepConfig:
     eval_every: int = 1000
     eval_episodes: int = 3
     ablations_on: str | None = MEDIUM_EXPERT[0]  # the three CAST-BCQ ablations run on this dataset too
-    workers: int = 1
+    workers: int = 1  # runs at a time (local backend; and the size of a local Ray instance)
+    backend: str = "local"  # "local" (process pool) or "ray" (learners.experiments.ray_backend)
+    ray_address: str | None = None  # join this Ray cluster ("auto": the one `ray start` made here); None: start a local one
+    cpus_per_run: float = 1.0  # Ray resources of one run
+    gpus_per_run: float = 0.0
 
     def __post_init__(self) -> None:
         for name in ("seeds", "steps", "eval_every", "eval_episodes", "workers"):
@@ -56,6 +60,13 @@ class SweepConfig:
                 raise ValueError(f"{name} must be positive, got {getattr(self, name)}")
         if self.preset not in TRAIN_PRESETS:
             raise ValueError(f"unknown preset {self.preset!r}; known: {', '.join(TRAIN_PRESETS)}")
+        if self.backend not in BACKENDS:
+            raise ValueError(f"backend must be one of {BACKENDS}, got {self.backend!r}")
+        if self.cpus_per_run <= 0 or self.gpus_per_run < 0:
+            raise ValueError("cpus_per_run must be positive and gpus_per_run non-negative")
+
+    def ray_options(self) -> dict[str, Any]:
+        return {"address": self.ray_address, "cpus_per_run": self.cpus_per_run, "gpus_per_run": self.gpus_per_run}
 
     def variants(self, dataset_id: str) -> list[tuple[str, str, dict[str, Any]]]:
         """(label, learner, hyperparameters) trained on `dataset_id`."""
@@ -84,7 +95,8 @@ def run_sweep(out_dir: str | os.PathLike, config: SweepConfig, progress: bool = 
     record = {"command": command, "config": asdict(config), "versions": versions()}
     (out / "sweep.json").write_text(json.dumps(record, indent=2))
     results: list[dict[str, Any]] = []
-    for result in execute_all(planned_runs(out, config), config.workers, progress, title="sweep"):
+    runs = planned_runs(out, config)
+    for result in execute_all(runs, config.workers, progress, title="sweep", backend=config.backend, ray_options=config.ray_options()):
         results.append(result)
         write_results(out, results, config, command)  # after every run: an interrupted sweep still leaves its tables
     return results

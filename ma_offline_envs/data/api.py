@@ -16,6 +16,7 @@ import numpy as np
 from ma_offline_envs.data import storage
 from ma_offline_envs.data.dataset import MultiAgentDataset
 from ma_offline_envs.data.errors import DatasetCorruptedError, DatasetError, UnknownDatasetError
+from ma_offline_envs.data.locks import hold_lock
 from ma_offline_envs.data.recipes import DATASETS, Recipe, resolve
 from ma_offline_envs.envs import default_action
 
@@ -125,9 +126,16 @@ def build_dataset(
         raise unknown(dataset_id, root)
     if storage.is_local(target_id, root) and not force:
         return storage.dataset_dir(target_id, root)
-    if storage.dataset_dir(target_id, root).exists() and not force:
-        raise _half_present(target_id, root)
     storage.ensure_writable(root)  # before the recipe runs (minutes for MuJoCo), not after
+    with hold_lock(storage.build_lock(target_id, root)):  # one builder per dataset; the others wait, then find it built
+        if storage.is_local(target_id, root) and not force:
+            return storage.dataset_dir(target_id, root)
+        if storage.dataset_dir(target_id, root).exists() and not force:
+            raise _half_present(target_id, root)
+        return _build(recipe, seed, target_id, root, force, progress)
+
+
+def _build(recipe: Recipe, seed: int | None, target_id: str, root: PathLike | None, force: bool, progress: bool) -> Path:
     count = recipe.episodes
     advance, close = _rich_progress(count, f"building {target_id}") if progress else (lambda: None, lambda: None)
     try:

@@ -43,3 +43,16 @@ def try_lock(path: Path) -> Iterator[bool]:
                 return
         finally:
             os.close(fd)
+
+
+@contextlib.contextmanager
+def hold_lock(path: Path) -> Iterator[None]:
+    """Wait for, then hold, an exclusive lock on `path` for the block (e.g. one builder of a dataset per machine)."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
+    try:
+        if fcntl is not None:
+            fcntl.flock(fd, fcntl.LOCK_EX)
+        yield
+    finally:
+        os.close(fd)

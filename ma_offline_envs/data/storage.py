@@ -57,6 +57,7 @@ FORMAT_VERSION = 2  # bump when the on-disk layout or our metadata changes incom
 METADATA_KEY = "ma_offline_envs"
 DATA_FILE = "main_data.hdf5"
 STAGING_DIR = ".ma_offline_staging"
+LOCKS_DIR = ".ma_offline_locks"
 # Minari's grammar, ``[namespace/]name-vN``, with every part a plain file name: no "", "." or "..", no leading dot.
 DATASET_ID = re.compile(r"(?:[A-Za-z0-9_][A-Za-z0-9_.-]*/)*[A-Za-z0-9_][A-Za-z0-9_.-]*-v\d+")
 # Our metadata keys (under METADATA_KEY), documented in datasets/README.md; "episode_success" is optional.
@@ -109,6 +110,12 @@ def inside_root(path: Path, root: Path) -> Path:
     if resolved == base or base not in resolved.parents:
         raise DatasetError(f"refusing to touch {path}: it resolves to {resolved}, outside the datasets root {base}")
     return resolved
+
+
+def build_lock(dataset_id: str, root: str | os.PathLike | None = None) -> Path:
+    """The lock file that lets one process at a time build `dataset_id` under `root` (in a hidden folder Minari skips)."""
+    name = hashlib.sha256(validate_dataset_id(dataset_id).encode()).hexdigest()[:16]
+    return datasets_root(root) / LOCKS_DIR / f"{name}.lock"
 
 
 def dataset_dir(dataset_id: str, root: str | os.PathLike | None = None) -> Path:
