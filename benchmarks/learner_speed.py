@@ -1,52 +1,88 @@
-"""Training speed of every continuous-action learner, one thread, batch 1024, the "paper" preset.
+"""Training speed of every continuous-action learner, one thread: it/s, % of the matmul peak, projected Table-2 core-hours.
 
-For each task shape (HalfCheetah 2x3, Hopper 3x1), learner and precision
-(float32, bf16 autocast) prints iterations per second (sampling a batch
-included, as in the training loop), the FLOPs of one update counted with
-`torch.utils.flop_counter.FlopCounterMode` and the achieved GFLOP/s, next to
-the float32 and bf16 matmul peaks measured in the same run with large matmuls.
-CAST-BCQ is compared with the public release's speed on this machine (1.26 and
-0.78 iterations/s) and the targets: float32 >= 1.25x the release, bf16 >= 5/s
-and >= 3.1/s.
+For each preset ("paper": batch 1024, "cpu": batch 256), task shape
+(HalfCheetah 2x3, Hopper 3x1, Walker2d 2x3), learner and precision, one fresh
+single-thread process measures:
 
-Data are synthetic arrays with the tasks' exact spaces (read from the
-registered environments); the speed does not depend on their values. The
-matmul peak moves with the CPU's clock (this machine gave 150 to 205 fp32
-GFLOP/s from one run to the next), so it is measured before every task and at
-the end, and "% peak" is taken against the highest of those. Like `ma-offline
-train`, the benchmark keeps freed memory mapped (`keep_freed_memory`, 7-10%
-here); `--default-malloc` measures without it.
+- iterations per CPU-second and per wall-second of the timed loop. The loop
+  is what `learners.train` runs between evaluations: `dataset.sample` on the
+  host, `.to_torch()`, and `learner.update`. It has no evaluation and no host
+  sync (`update` returns tensors; `train` converts them to floats only at an
+  evaluation); one sync after the loop waits for the last update. CPU-seconds
+  are the figure to compare on a loaded machine: they exclude time the process
+  waited for a core, not time lost to a busy sibling core's cache and memory
+  traffic, so interleave A/B runs (below) and compare ratios;
+- the FLOPs of one update (`torch.utils.flop_counter.FlopCounterMode`) and the
+  share of the matmul peak (a 4096^3 matmul in the same precision, measured in
+  this process before every preset and at the end; the highest counts) they
+  reach;
+- the time of one `act()` call (100 candidates per agent), from which the
+  evaluation cost of a run is projected separately (environment steps
+  excluded).
 
-    taskset -c 0 python benchmarks/learner_speed.py [--iterations 5] [--learners cast-bcq,bcq]
+Then it projects the core-hours of the paper-budget Table 2 sweep (issue 8):
+5 learners x 3 medium-expert datasets x 3 seeds, plus CAST-BCQ's 3 ablations x 3
+seeds on HalfCheetah, 2e4 updates at batch 1024 each, paper preset, from the
+measured paper-preset rates (the ablations at CAST-BCQ's rate: each does at
+most its work). The training figure is the update loop alone; the evaluation
+figure (every 100 updates, 10 episodes of up to 1000 steps, act() only) is
+printed next to it.
+
+Data are synthetic arrays with the tasks' exact spaces; speed does not depend
+on their values. Each process keeps freed memory mapped, as `ma-offline train`
+does (`keep_freed_memory`).
+
+A/B against an older tree: `--baseline` takes a directory holding an exported
+tree or a git commit (exported with `git archive` to a temporary directory)
+and runs every measurement as new, old, new, old, ... (`--rounds` pairs) in
+separate processes, then prints old/new ratios (min/median/max over rounds).
+The command that measured issue 9's targets:
+
+    taskset -c 0 python benchmarks/learner_speed.py --baseline 07e5280 --learners cast-bcq \\
+        --tasks halfcheetah-2x3,hopper-3x1 --presets paper,cpu --rounds 3
+
+and the projection:
+
+    taskset -c 0 python benchmarks/learner_speed.py --presets paper
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import os
+import statistics
+import subprocess
+import sys
+import tempfile
 import time
+from pathlib import Path
 
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 
-import numpy as np
-import pettingzoo
-import torch
-from torch.utils.flop_counter import FlopCounterMode
+import numpy as np  # noqa: E402
+import torch  # noqa: E402
 
-import learners
-import ma_offline_envs  # noqa: F401  (registers the environments)
-from learners.common.memory import keep_freed_memory
-from learners.common.precision import has_fast_bf16
-from ma_offline_envs import MultiAgentDataset
-
-TASKS = {"halfcheetah-2x3": "ma_offline_envs/HalfCheetah-2x3-v0", "hopper-3x1": "ma_offline_envs/Hopper-3x1-v0"}
-RELEASE = {"halfcheetah-2x3": 1.26, "hopper-3x1": 0.78}  # the public release's iterations/s on this machine
-BF16_TARGET = {"halfcheetah-2x3": 5.0, "hopper-3x1": 3.1}
+TASKS = {
+    "halfcheetah-2x3": "ma_offline_envs/HalfCheetah-2x3-v0",
+    "hopper-3x1": "ma_offline_envs/Hopper-3x1-v0",
+    "walker2d-2x3": "ma_offline_envs/Walker2d-2x3-v0",
+}
 LEARNERS = ["cast-bcq", "bcq", "i-bcq", "mabcq", "icq-ma"]
+BATCH = {"paper": 1024, "cpu": 256}
+ITERATIONS = {"paper": 6, "cpu": 40}
+SWEEP_UPDATES, SWEEP_SEEDS, SWEEP_ABLATIONS = 20_000, 3, 3
+EVAL_EVERY, EVAL_EPISODES, EPISODE_STEPS = 100, 10, 1000
+ROOT = Path(__file__).resolve().parents[1]
 
 
-def synthetic(env_id: str, transitions: int = 100_000, episode_length: int = 1000) -> MultiAgentDataset:
+def synthetic(env_id: str, transitions: int = 100_000, episode_length: int = 1000):
     """Random arrays in the spaces of `env_id` (Hopper-like terminations on 1% of rows)."""
+    import pettingzoo
+
+    import ma_offline_envs  # noqa: F401  (registers the environments)
+    from ma_offline_envs import MultiAgentDataset
+
     env = pettingzoo.make("parallel", env_id)
     agents, rng = list(env.possible_agents), np.random.default_rng(0)
     obs = {a: rng.standard_normal((transitions, *env.observation_space(a).shape)) for a in agents}
@@ -86,74 +122,146 @@ def matmul_peak(dtype: torch.dtype, n: int = 4096, repeats: int = 3) -> float:
     return 2 * n**3 / best / 1e9
 
 
-def measure(name: str, dataset: MultiAgentDataset, bf16: bool, batch: int, iterations: int, warmup: int) -> tuple[float, float]:
-    """(iterations/s, GFLOP per update) for one learner, precision and task."""
-    learner = learners.make(name, learners.LearnerSpec.from_dataset(dataset), seed=0, bf16=bf16, device="cpu")
-    rng = np.random.default_rng(0)
-    for _ in range(warmup):
+def measure(job: dict) -> dict:
+    """One learner, task, preset and precision in this process (the tree on sys.path is the one measured)."""
+    from torch.utils.flop_counter import FlopCounterMode
+
+    import learners
+    from learners.common.memory import keep_freed_memory
+
+    torch.set_num_threads(1)
+    keep_freed_memory()
+    dataset = synthetic(TASKS[job["task"]])
+    spec = learners.LearnerSpec.from_dataset(dataset)
+    learner = learners.make(job["learner"], spec, seed=0, preset=job["preset"], bf16=job["precision"] == "bf16", device="cpu")
+    rng, batch = np.random.default_rng(0), BATCH[job["preset"]]
+    for _ in range(job["warmup"]):
         learner.update(dataset.sample(batch, rng).to_torch())
     counter = FlopCounterMode(display=False)
     with counter:
         learner.update(dataset.sample(batch, rng).to_torch())
-    start = time.perf_counter()
-    for _ in range(iterations):
+    wall, cpu = time.perf_counter(), time.process_time()
+    for _ in range(job["iterations"]):
         metrics = learner.update(dataset.sample(batch, rng).to_torch())
-    float(next(iter(metrics.values())))  # the only host sync, after the timed updates
-    return iterations / (time.perf_counter() - start), counter.get_total_flops() / 1e9
+    float(next(iter(metrics.values())))  # the one host sync, after the timed updates
+    wall, cpu = time.perf_counter() - wall, time.process_time() - cpu
+    obs = {a: dataset.observations[a][0] for a in dataset.agents}
+    learner.act(obs)
+    act_start, acts = time.process_time(), 20
+    for _ in range(acts):
+        learner.act(obs)
+    act_seconds = (time.process_time() - act_start) / acts
+    return {
+        "cpu_rate": job["iterations"] / cpu,
+        "wall_rate": job["iterations"] / wall,
+        "gflop": counter.get_total_flops() / 1e9,
+        "act_ms": 1e3 * act_seconds,
+    }
+
+
+def run_job(job: dict, tree: Path) -> dict:
+    """`measure(job)` in a fresh single-thread process importing `tree`'s packages."""
+    env = dict(os.environ, PYTHONPATH=str(tree), OMP_NUM_THREADS="1")
+    command = [sys.executable, str(Path(__file__).resolve()), "--worker", json.dumps(job)]
+    out = subprocess.run(command, env=env, cwd=tree, check=True, capture_output=True, text=True).stdout
+    return json.loads(out.strip().splitlines()[-1])
+
+
+def export_commit(commit: str) -> Path:
+    """`git archive` of `commit` (of this repository) into a temporary directory."""
+    target = Path(tempfile.mkdtemp(prefix=f"learner-speed-{commit[:10]}-"))
+    archive = subprocess.run(["git", "-C", str(ROOT), "archive", commit], check=True, capture_output=True).stdout
+    subprocess.run(["tar", "-x", "-C", str(target)], input=archive, check=True)
+    return target
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--tasks", default=",".join(TASKS))
     parser.add_argument("--learners", default=",".join(LEARNERS))
-    parser.add_argument("--precisions", default="fp32,bf16")
-    parser.add_argument("--batch", type=int, default=1024)
-    parser.add_argument("--iterations", type=int, default=5)
-    parser.add_argument("--warmup", type=int, default=2)
-    parser.add_argument("--default-malloc", action="store_true", help="do not call keep_freed_memory()")
+    parser.add_argument("--presets", default="paper,cpu")
+    parser.add_argument("--precisions", default="bf16", help="comma-separated: fp32, bf16")
+    parser.add_argument("--iterations", type=int, default=None, help="timed updates per process (default: 6 paper, 40 cpu)")
+    parser.add_argument("--warmup", type=int, default=3)
+    parser.add_argument("--baseline", default=None, help="a directory with an older tree, or a git commit: A/B ratios")
+    parser.add_argument("--rounds", type=int, default=3, help="new/old pairs per measurement with --baseline")
+    parser.add_argument("--worker", default=None, help=argparse.SUPPRESS)
     args = parser.parse_args()
+    if args.worker is not None:
+        print(json.dumps(measure(json.loads(args.worker))))
+        return
     torch.set_num_threads(1)
-    kept = False if args.default_malloc else keep_freed_memory()
+    baseline = None
+    if args.baseline is not None:
+        baseline = Path(args.baseline) if Path(args.baseline).is_dir() else export_commit(args.baseline)
+    commit = subprocess.run(["git", "-C", str(ROOT), "rev-parse", "--short", "HEAD"], capture_output=True, text=True).stdout.strip()
+    print(f"torch {torch.__version__}, 1 thread per process, CPU affinity {sorted(os.sched_getaffinity(0))}, load {os.getloadavg()[0]:.2f}")
+    print(f"new: {ROOT} (HEAD {commit}, working tree as is)" + (f"; old: {baseline} ({args.baseline})" if baseline else ""))
 
-    print(f"torch {torch.__version__}, 1 thread, CPU affinity {sorted(os.sched_getaffinity(0))}, load average {os.getloadavg()[0]:.2f}")
-    print(f"fast bf16 on this CPU: {has_fast_bf16(torch.device('cpu'))} (bf16=None, the default, turns autocast on where true)")
-    print(f"freed memory kept mapped: {kept}")
     peaks: dict[str, list[float]] = {"fp32": [], "bf16": []}
 
     def measure_peaks(when: str) -> None:
-        now = {precision: matmul_peak(dtype) for precision, dtype in (("fp32", torch.float32), ("bf16", torch.bfloat16))}
-        for precision, value in now.items():
-            peaks[precision].append(value)
-        print(f"matmul peaks {when} (4096^3, one thread): fp32 {now['fp32']:.0f} GFLOP/s, bf16 {now['bf16']:.0f} GFLOP/s")
+        now = {p: matmul_peak(d) for p, d in (("fp32", torch.float32), ("bf16", torch.bfloat16))}
+        for p, value in now.items():
+            peaks[p].append(value)
+        print(f"matmul peaks {when} (4096^3, one thread): fp32 {now['fp32']:.0f} GFLOP/s, bf16 {now['bf16']:.0f} GFLOP/s", flush=True)
 
-    rows, results = [], {}
-    for task in args.tasks.split(","):
-        measure_peaks(f"before {task}")
-        dataset = synthetic(TASKS[task])
-        for name in args.learners.split(","):
-            for precision in args.precisions.split(","):
-                rate, gflop = measure(name, dataset, precision == "bf16", args.batch, args.iterations, args.warmup)
-                results[task, name, precision] = rate
-                rows.append((task, name, precision, rate, gflop))
+    results: dict[tuple[str, str, str, str], dict] = {}
+    ratios: dict[tuple[str, str, str, str], list[float]] = {}
+    for preset in args.presets.split(","):
+        measure_peaks(f"before preset {preset}")
+        for task in args.tasks.split(","):
+            for name in args.learners.split(","):
+                for precision in args.precisions.split(","):
+                    job = {"task": task, "learner": name, "preset": preset, "precision": precision, "warmup": args.warmup}
+                    job["iterations"] = args.iterations or ITERATIONS[preset]
+                    key = (preset, task, name, precision)
+                    new = []
+                    for _ in range(args.rounds if baseline else 1):
+                        new.append(run_job(job, ROOT))
+                        if baseline:
+                            old = run_job(job, baseline)
+                            ratios.setdefault(key, []).append(new[-1]["cpu_rate"] / old["cpu_rate"])
+                            rates = f"new {new[-1]['cpu_rate']:.2f}, old {old['cpu_rate']:.2f} it/CPU-s"
+                            print(f"  {preset} {task} {name} {precision}: {rates}", flush=True)
+                    results[key] = {k: statistics.median(r[k] for r in new) for k in new[0]}
     measure_peaks("at the end")
-    best = {precision: max(values) for precision, values in peaks.items()}
-    header = f"{'task':<16} {'learner':<9} {'precision':<9} {'it/s':>7} {'GFLOP/it':>9} {'GFLOP/s':>8} {'% peak':>7}"
+    best = {p: max(v) for p, v in peaks.items()}
+    header = f"{'preset':<6} {'task':<16} {'learner':<9} {'prec':<5} {'it/CPU-s':>8} {'it/s wall':>9} {'GFLOP/it':>8} "
+    header += f"{'% peak':>6} {'act ms':>6}"
     print(f"\n{header}\n{'-' * len(header)}")
-    for task, name, precision, rate, gflop in rows:
-        achieved = rate * gflop
-        share = 100 * achieved / best[precision]
-        print(f"{task:<16} {name:<9} {precision:<9} {rate:7.2f} {gflop:9.1f} {achieved:8.0f} {share:6.0f}%")
-    print(f"\n% peak against fp32 {best['fp32']:.0f} and bf16 {best['bf16']:.0f} GFLOP/s; load average at the end {os.getloadavg()[0]:.2f}")
-    for task in args.tasks.split(","):
-        release = RELEASE[task]
-        for precision, target in (("fp32", 1.25 * release), ("bf16", BF16_TARGET[task])):
-            rate = results.get((task, "cast-bcq", precision))
-            if rate is not None:
-                verdict = "meets" if rate >= target else "MISSES"
-                print(
-                    f"CAST-BCQ {task} {precision}: {rate:.2f} it/s = {rate / release:.2f}x the release ({release}/s); "
-                    f"target >= {target:.2f}/s: {verdict}"
-                )
+    for (preset, task, name, precision), r in results.items():
+        share = 100 * r["cpu_rate"] * r["gflop"] / best[precision]
+        print(
+            f"{preset:<6} {task:<16} {name:<9} {precision:<5} {r['cpu_rate']:8.2f} {r['wall_rate']:9.2f} "
+            f"{r['gflop']:8.1f} {share:5.0f}% {r['act_ms']:6.2f}"
+        )
+    print(f"% peak against fp32 {best['fp32']:.0f} and bf16 {best['bf16']:.0f} GFLOP/s; load at the end {os.getloadavg()[0]:.2f}")
+    if ratios:
+        print(f"\nnew / old it per CPU-second, {args.rounds} interleaved rounds (min / median / max):")
+        for (preset, task, name, precision), values in ratios.items():
+            spread = f"{min(values):.2f} / {statistics.median(values):.2f} / {max(values):.2f}"
+            print(f"  {preset:<6} {task:<16} {name:<9} {precision:<5} {spread}")
+    project(results, args.precisions.split(",")[-1])
+
+
+def project(results: dict, precision: str) -> None:
+    """Core-hours of the paper-budget Table 2 sweep from the paper-preset rates, where every one was measured."""
+    needed = [("paper", task, name, precision) for task in TASKS for name in LEARNERS]
+    missing = [k for k in needed if k not in results]
+    if missing:
+        print(f"\nTable-2 projection needs the paper preset of every learner on every task ({precision}); {len(missing)} missing")
+        return
+    runs = [(task, name) for task in TASKS for name in LEARNERS for _ in range(SWEEP_SEEDS)]
+    runs += [("halfcheetah-2x3", "cast-bcq")] * (SWEEP_ABLATIONS * SWEEP_SEEDS)
+    train_hours = sum(SWEEP_UPDATES / results["paper", t, n, precision]["cpu_rate"] for t, n in runs) / 3600
+    acts = SWEEP_UPDATES // EVAL_EVERY * EVAL_EPISODES * EPISODE_STEPS
+    eval_hours = sum(acts * results["paper", t, n, precision]["act_ms"] / 1e3 for t, n in runs) / 3600
+    print(
+        f"\nprojected Table-2 sweep ({len(runs)} runs x {SWEEP_UPDATES} updates, batch 1024, paper preset, {precision}): "
+        f"{train_hours:.1f} core-hours of updates; evaluation every {EVAL_EVERY} updates x {EVAL_EPISODES} episodes "
+        f"x {EPISODE_STEPS} steps adds {eval_hours:.1f} core-hours of act() (environment steps excluded)"
+    )
 
 
 if __name__ == "__main__":
