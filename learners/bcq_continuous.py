@@ -32,7 +32,7 @@ import torch
 from learners.common.base import TorchLearner, setup_continuous
 from learners.common.bcq import StackedPerturbation, StackedVAE
 from learners.common.config import CPU_NETWORKS, build_config
-from learners.common.networks import StackedMLP, soft_update
+from learners.common.networks import StackedMLP, adam, soft_update
 from learners.common.precision import autocast
 from learners.interface import LearnerSpec
 from ma_offline_envs import TorchBatch
@@ -101,7 +101,7 @@ class ContinuousBCQ(TorchLearner):
         self.critic = StackedMLP(2 * m, obs_dim + act_dim, tuple(cfg.critic_hidden), 1, init, fp32_output=True).to(self.device)
         self.critic_target = copy.deepcopy(self.critic)
         params = [*self.vae.parameters(), *self.perturb.parameters(), *self.critic.parameters()]
-        self.optimizer = torch.optim.Adam(params, lr=cfg.lr)
+        self.optimizer = adam(params, cfg.lr)
 
     def components(self) -> dict[str, Any]:
         return {

@@ -53,7 +53,7 @@ import torch
 from learners.common.base import TorchLearner, setup_continuous
 from learners.common.bcq import StackedPerturbation, StackedVAE
 from learners.common.config import CPU_NETWORKS, build_config
-from learners.common.networks import StackedMLP, soft_update
+from learners.common.networks import StackedMLP, adam, soft_update
 from learners.common.precision import autocast
 from learners.interface import LearnerSpec
 from ma_offline_envs import TorchBatch
@@ -124,7 +124,7 @@ class CastBCQContinuous(TorchLearner):
         # twin Q~_i, head-major: member k * N + i is head k of agent i
         self.q_individual = StackedMLP(2 * n, width + act_width, tuple(cfg.critic_hidden), 1, init, fp32_output=True).to(self.device)
         params = [*self.vae.parameters(), *self.perturb.parameters(), *self.q_joint.parameters(), *self.q_individual.parameters()]
-        self.optimizer = torch.optim.Adam(params, lr=cfg.lr)
+        self.optimizer = adam(params, cfg.lr)
         defaults = [np.asarray(spec.default_actions[a], dtype=np.float32).reshape(-1) for a in self.agents]
         self.default = self.actions.stacked({a: d[None] for a, d in zip(self.agents, defaults, strict=True)})[:, 0]  # (N, W)
         self.own = torch.eye(n, dtype=torch.bool, device=self.device)  # own[i, j]: j is agent i itself

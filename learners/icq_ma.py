@@ -37,7 +37,7 @@ from learners.common.base import TorchLearner, setup_continuous
 from learners.common.config import build_config
 from learners.common.encoding import encode, encoded_dim
 from learners.common.icq import batch_softmax_weights
-from learners.common.networks import StackedMLP, soft_update
+from learners.common.networks import StackedMLP, adam, soft_update
 from learners.common.precision import autocast
 from learners.interface import LearnerSpec
 from ma_offline_envs import TorchBatch
@@ -90,7 +90,7 @@ class ICQMA(TorchLearner):
         self.mixer_target = copy.deepcopy(self.mixer)
         self.policy = StackedMLP(n, width, tuple(cfg.actor_hidden), 2 * act_width, init, fp32_output=True).to(self.device)
         params = [*self.q.parameters(), *self.mixer.parameters(), *self.policy.parameters()]
-        self.optimizer = torch.optim.Adam(params, lr=cfg.lr)
+        self.optimizer = adam(params, cfg.lr)
         self.center, self.scale = (self.actions.high + self.actions.low) / 2, (self.actions.high - self.actions.low) / 2
 
     def components(self) -> dict[str, Any]:

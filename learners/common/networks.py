@@ -2,7 +2,8 @@
 
 `StackedMLP` holds one MLP per member (agent, or twin critic head) as stacked
 weight tensors and runs all members in one batched matmul (`torch.baddbmm`):
-no Python loop over agents in the update.
+no Python loop over agents in the update. `adam` and `soft_update` touch all
+parameters of a learner in a few fused kernels instead of several per tensor.
 """
 
 from __future__ import annotations
@@ -43,11 +44,21 @@ def relu_(x: torch.Tensor) -> torch.Tensor:
     return torch.relu_(x)
 
 
+AMX_WIDTH = 32  # bf16 elements per AMX tile row: hidden widths that are multiples of it run up to ~1.4x faster
+
+
 class StackedMLP(nn.Module):
     """`members` independent MLPs in_dim -> hidden... -> out_dim (ReLU between layers), evaluated together.
 
     Input (members, batch, in_dim) -> output (members, batch, out_dim). A 2-D
     input (batch, in_dim) is shared by every member (twin critics on one input).
+
+    `pad_to` rounds every hidden width up to a multiple of it with units whose
+    weights in and out and bias are zero (AMX-friendly shapes: 750 -> 768,
+    400 -> 416, 300 -> 320 with `AMX_WIDTH`). The network is the same function:
+    a padded unit's output is ReLU(0) = 0, every gradient reaching its
+    parameters is 0, so Adam never moves them. The real units are initialised
+    exactly as without padding.
 
     `fp32_output` computes the last layer outside any autocast region, in
     float32: values whose differences matter (critics: TD targets, Eq. 8's
@@ -62,17 +73,21 @@ class StackedMLP(nn.Module):
         out_dim: int,
         generator: torch.Generator | None = None,
         fp32_output: bool = False,
+        pad_to: int = 1,
     ):
         super().__init__()
         sizes = [in_dim, *hidden, out_dim]
+        padded = [in_dim, *(-(-h // pad_to) * pad_to for h in hidden), out_dim]
         self.members = members
         self.fp32_output = fp32_output
         self.weights = nn.ParameterList()
         self.biases = nn.ParameterList()
-        for fan_in, fan_out in zip(sizes[:-1], sizes[1:], strict=True):
+        for layer, (fan_in, fan_out) in enumerate(zip(sizes[:-1], sizes[1:], strict=True)):
             bound = 1.0 / math.sqrt(fan_in)  # nn.Linear's default initialisation
-            w = torch.empty(members, fan_in, fan_out).uniform_(-bound, bound, generator=generator)
-            b = torch.empty(members, 1, fan_out).uniform_(-bound, bound, generator=generator)
+            w = torch.zeros(members, padded[layer], padded[layer + 1])
+            b = torch.zeros(members, 1, padded[layer + 1])
+            w[:, :fan_in, :fan_out].uniform_(-bound, bound, generator=generator)
+            b[:, :, :fan_out].uniform_(-bound, bound, generator=generator)
             self.weights.append(nn.Parameter(w))
             self.biases.append(nn.Parameter(b))
 
@@ -102,8 +117,12 @@ class StackedMLP(nn.Module):
         return x
 
 
+def adam(params: list[nn.Parameter], lr: float) -> torch.optim.Adam:
+    """Adam with the fused kernel: one pass per tensor over parameter, gradient and both moments (deterministic)."""
+    return torch.optim.Adam(params, lr=lr, fused=True)
+
+
 def soft_update(target: nn.Module, source: nn.Module, tau: float) -> None:
-    """Polyak averaging: target <- tau * source + (1 - tau) * target."""
+    """Polyak averaging: target <- tau * source + (1 - tau) * target, all tensors in one foreach call."""
     with torch.no_grad():
-        for t, s in zip(target.parameters(), source.parameters(), strict=True):
-            t.lerp_(s, tau)
+        torch._foreach_lerp_(list(target.parameters()), list(source.parameters()), tau)
