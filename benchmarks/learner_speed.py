@@ -12,8 +12,10 @@ single-thread process measures:
   are the figure to compare on a loaded machine: they exclude time the process
   waited for a core, not time lost to a busy sibling core's cache and memory
   traffic, so interleave A/B runs (below) and compare ratios;
-- the FLOPs of one update (`torch.utils.flop_counter.FlopCounterMode`) and the
-  share of the matmul peak (a 4096^3 matmul in the same precision, measured in
+- the FLOPs of one update (`torch.utils.flop_counter.FlopCounterMode`, counted
+  on a float32 twin of the learner: the counter does not see the fused oneDNN
+  calls of the bf16 path; zero-padded hidden units count) and the share of the
+  matmul peak (a 4096^3 matmul in the same precision, measured in
   this process before every preset and at the end; the highest counts) they
   reach;
 - the time of one `act()` call (100 candidates per agent), from which the
@@ -137,9 +139,11 @@ def measure(job: dict) -> dict:
     rng, batch = np.random.default_rng(0), BATCH[job["preset"]]
     for _ in range(job["warmup"]):
         learner.update(dataset.sample(batch, rng).to_torch())
+    twin = learners.make(job["learner"], spec, seed=0, preset=job["preset"], bf16=False, device="cpu")
     counter = FlopCounterMode(display=False)
     with counter:
-        learner.update(dataset.sample(batch, rng).to_torch())
+        twin.update(dataset.sample(batch, np.random.default_rng(1)).to_torch())
+    del twin
     wall, cpu = time.perf_counter(), time.process_time()
     for _ in range(job["iterations"]):
         metrics = learner.update(dataset.sample(batch, rng).to_torch())

@@ -32,7 +32,7 @@ import torch
 from learners.common.base import TorchLearner, setup_continuous
 from learners.common.bcq import StackedPerturbation, StackedVAE
 from learners.common.config import CPU_NETWORKS, build_config
-from learners.common.networks import StackedMLP, adam, soft_update
+from learners.common.networks import AMX_WIDTH, StackedMLP, adam, soft_update
 from learners.common.precision import autocast
 from learners.interface import LearnerSpec
 from ma_offline_envs import TorchBatch
@@ -98,7 +98,8 @@ class ContinuousBCQ(TorchLearner):
         self.perturb = StackedPerturbation(m, obs_dim, low, high, tuple(cfg.actor_hidden), cfg.phi, init).to(self.device)
         self.perturb_target = copy.deepcopy(self.perturb)
         # twin critics, head-major: member k * m + j is head k of member j
-        self.critic = StackedMLP(2 * m, obs_dim + act_dim, tuple(cfg.critic_hidden), 1, init, fp32_output=True).to(self.device)
+        hidden = tuple(cfg.critic_hidden)
+        self.critic = StackedMLP(2 * m, obs_dim + act_dim, hidden, 1, init, fp32_output=True, pad_to=AMX_WIDTH).to(self.device)
         self.critic_target = copy.deepcopy(self.critic)
         params = [*self.vae.parameters(), *self.perturb.parameters(), *self.critic.parameters()]
         self.optimizer = adam(params, cfg.lr)

@@ -53,7 +53,7 @@ import torch
 from learners.common.base import TorchLearner, setup_continuous
 from learners.common.bcq import StackedPerturbation, StackedVAE
 from learners.common.config import CPU_NETWORKS, build_config
-from learners.common.networks import StackedMLP, adam, soft_update
+from learners.common.networks import AMX_WIDTH, StackedMLP, adam, soft_update
 from learners.common.precision import autocast
 from learners.interface import LearnerSpec
 from ma_offline_envs import TorchBatch
@@ -119,10 +119,11 @@ class CastBCQContinuous(TorchLearner):
         self.perturb_target = copy.deepcopy(self.perturb)
         heads = 2 if cfg.clipped_double_q else 1
         joint_in = self.encoder.joint_width + self.actions.joint_width
-        self.q_joint = StackedMLP(heads, joint_in, tuple(cfg.critic_hidden), 1, init, fp32_output=True).to(self.device)
+        hidden = tuple(cfg.critic_hidden)
+        self.q_joint = StackedMLP(heads, joint_in, hidden, 1, init, fp32_output=True, pad_to=AMX_WIDTH).to(self.device)
         self.q_joint_target = copy.deepcopy(self.q_joint)
         # twin Q~_i, head-major: member k * N + i is head k of agent i
-        self.q_individual = StackedMLP(2 * n, width + act_width, tuple(cfg.critic_hidden), 1, init, fp32_output=True).to(self.device)
+        self.q_individual = StackedMLP(2 * n, width + act_width, hidden, 1, init, fp32_output=True, pad_to=AMX_WIDTH).to(self.device)
         params = [*self.vae.parameters(), *self.perturb.parameters(), *self.q_joint.parameters(), *self.q_individual.parameters()]
         self.optimizer = adam(params, cfg.lr)
         defaults = [np.asarray(spec.default_actions[a], dtype=np.float32).reshape(-1) for a in self.agents]

@@ -37,7 +37,7 @@ from learners.common.base import TorchLearner, setup_continuous
 from learners.common.config import build_config
 from learners.common.encoding import encode, encoded_dim
 from learners.common.icq import batch_softmax_weights
-from learners.common.networks import StackedMLP, adam, soft_update
+from learners.common.networks import AMX_WIDTH, StackedMLP, adam, soft_update
 from learners.common.precision import autocast
 from learners.interface import LearnerSpec
 from ma_offline_envs import TorchBatch
@@ -84,11 +84,11 @@ class ICQMA(TorchLearner):
         self.config = cfg = build_config(ICQMAConfig, preset, config)
         init = setup_continuous(self, spec, seed, cfg)
         n, width, act_width = len(self.agents), self.encoder.width, self.actions.width
-        self.q = StackedMLP(n, width + act_width, tuple(cfg.critic_hidden), 1, init, fp32_output=True).to(self.device)
+        self.q = StackedMLP(n, width + act_width, tuple(cfg.critic_hidden), 1, init, fp32_output=True, pad_to=AMX_WIDTH).to(self.device)
         self.q_target = copy.deepcopy(self.q)
         self.mixer = StackedMLP(1, encoded_dim(spec.state_space), tuple(cfg.mixer_hidden), n + 1, init, fp32_output=True).to(self.device)
         self.mixer_target = copy.deepcopy(self.mixer)
-        self.policy = StackedMLP(n, width, tuple(cfg.actor_hidden), 2 * act_width, init, fp32_output=True).to(self.device)
+        self.policy = StackedMLP(n, width, tuple(cfg.actor_hidden), 2 * act_width, init, fp32_output=True, pad_to=AMX_WIDTH).to(self.device)
         params = [*self.q.parameters(), *self.mixer.parameters(), *self.policy.parameters()]
         self.optimizer = adam(params, cfg.lr)
         self.center, self.scale = (self.actions.high + self.actions.low) / 2, (self.actions.high - self.actions.low) / 2

@@ -33,7 +33,7 @@ import torch
 
 from learners.bcq_continuous import BCQContinuousConfig, ContinuousBCQ
 from learners.common.config import CPU_NETWORKS
-from learners.common.networks import StackedMLP
+from learners.common.networks import AMX_WIDTH, StackedMLP
 from learners.interface import LearnerSpec
 from ma_offline_envs import TorchBatch
 
@@ -82,8 +82,8 @@ class MABCQ(ContinuousBCQ):
         super().__init__(spec, seed=seed, preset=preset, **config)
         cfg, n, width = self.config, self.members, self.encoder.width
         hidden, inputs = tuple(cfg.critic_hidden), width + self.actions.width
-        self.transition = StackedMLP(n, inputs, hidden, 2 * width, self.init_generator, fp32_output=True).to(self.device)
-        self.expected_value = StackedMLP(n, inputs, hidden, 1, self.init_generator, fp32_output=True).to(self.device)
+        self.transition = StackedMLP(n, inputs, hidden, 2 * width, self.init_generator, fp32_output=True, pad_to=AMX_WIDTH).to(self.device)
+        self.expected_value = StackedMLP(n, inputs, hidden, 1, self.init_generator, fp32_output=True, pad_to=AMX_WIDTH).to(self.device)
         self.optimizer.add_param_group({"params": [*self.transition.parameters(), *self.expected_value.parameters()]})
         dims = torch.tensor(self.encoder.dims, device=self.device)
         self.obs_mask = (torch.arange(width, device=self.device) < dims.unsqueeze(1)).float().unsqueeze(1)  # (N, 1, W_o)

@@ -21,7 +21,7 @@ from __future__ import annotations
 import torch
 from torch import nn
 
-from learners.common.networks import StackedMLP
+from learners.common.networks import AMX_WIDTH, StackedMLP
 
 
 class StackedVAE(nn.Module):
@@ -44,8 +44,8 @@ class StackedVAE(nn.Module):
         super().__init__()
         action_dim = low.shape[-1]
         self.latent_dim, self.latent_clip, self.log_std_range = latent_dim, latent_clip, log_std_range
-        self.encoder = StackedMLP(members, obs_dim + action_dim, hidden, 2 * latent_dim, generator)
-        self.decoder = StackedMLP(members, obs_dim + latent_dim, hidden, action_dim, generator)
+        self.encoder = StackedMLP(members, obs_dim + action_dim, hidden, 2 * latent_dim, generator, pad_to=AMX_WIDTH)
+        self.decoder = StackedMLP(members, obs_dim + latent_dim, hidden, action_dim, generator, pad_to=AMX_WIDTH)
         self.register_buffer("center", (high + low) / 2)
         self.register_buffer("scale", (high - low) / 2)
         # Execution decodes the same latent draws at every step, so acting is a deterministic
@@ -90,7 +90,7 @@ class StackedPerturbation(nn.Module):
     ):
         super().__init__()
         self.phi = phi
-        self.net = StackedMLP(members, obs_dim + low.shape[-1], hidden, low.shape[-1], generator)
+        self.net = StackedMLP(members, obs_dim + low.shape[-1], hidden, low.shape[-1], generator, pad_to=AMX_WIDTH)
         self.register_buffer("low", low)
         self.register_buffer("high", high)
         self.register_buffer("scale", (high - low) / 2)

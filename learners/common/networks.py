@@ -1,8 +1,12 @@
 """Small networks shared by every learner.
 
 `StackedMLP` holds one MLP per member (agent, or twin critic head) as stacked
-weight tensors and runs all members in one batched matmul (`torch.baddbmm`):
-no Python loop over agents in the update. `adam` and `soft_update` touch all
+weight tensors and runs all members in one batched matmul (`torch.baddbmm`).
+Under bf16 autocast on CPU each layer of each member is instead one oneDNN
+matmul with the bias and the ReLU applied as post-ops (`_FusedLinear`): a
+batched matmul with a bias first copies the broadcast bias into its output and
+a ReLU then reads and writes it again, which measured here 1.6-1.9x the time of
+the fused call, on bit-identical results. `adam` and `soft_update` touch all
 parameters of a learner in a few fused kernels instead of several per tensor.
 """
 
@@ -33,8 +37,37 @@ class _HalfReLU(torch.autograd.Function):
         (y,) = ctx.saved_tensors
         if grad.dtype != y.dtype:
             return torch.ops.aten.threshold_backward(grad, y, 0)
-        keep = y.view(torch.int16).clamp_max(1).neg_()  # all bits set where y > 0, else 0
-        return (grad.contiguous().view(torch.int16) & keep).view(grad.dtype)
+        return _relu_backward(grad, y)
+
+
+def _relu_backward(grad: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
+    """grad where the 16-bit ReLU output y > 0, else 0, through the int16 bits (see `_HalfReLU`)."""
+    keep = y.view(torch.int16).clamp_max(1).neg_()  # all bits set where y > 0, else 0
+    return (grad.contiguous().view(torch.int16) & keep).view(grad.dtype)
+
+
+class _FusedLinear(torch.autograd.Function):
+    """One member's layer, x (rows, in) @ w (in, out) + b (out,), optionally ReLU, as one oneDNN call (CPU, bf16)."""
+
+    @staticmethod
+    def forward(ctx, x: torch.Tensor, w: torch.Tensor, b: torch.Tensor, relu: bool) -> torch.Tensor:
+        y = torch.ops.mkldnn._linear_pointwise(x, w.T, b, "relu" if relu else "none", [], "")
+        ctx.relu = relu
+        ctx.save_for_backward(x, w, y if relu else None)
+        return y
+
+    @staticmethod
+    def backward(ctx, grad: torch.Tensor):
+        x, w, y = ctx.saved_tensors
+        if ctx.relu:
+            grad = _relu_backward(grad, y)
+        need_x, need_w, need_b, _ = ctx.needs_input_grad
+        return grad @ w.T if need_x else None, x.T @ grad if need_w else None, grad.sum(0) if need_b else None, None
+
+
+def _fused_bf16(x: torch.Tensor) -> bool:
+    """Whether `StackedMLP` runs its layers as `_FusedLinear`: inside a bf16 autocast region on CPU."""
+    return x.device.type == "cpu" and torch.is_autocast_enabled("cpu") and torch.get_autocast_dtype("cpu") == torch.bfloat16
 
 
 def relu_(x: torch.Tensor) -> torch.Tensor:
@@ -101,6 +134,8 @@ class StackedMLP(nn.Module):
         count = self.members if members is None else len(range(*members.indices(self.members)))
         if x.dim() == 2:
             x = x.unsqueeze(0).expand(count, -1, -1)
+        if _fused_bf16(x):
+            return self._fused_forward(x, members, frozen)
         last = len(self.weights) - 1
         for i, (w, b) in enumerate(zip(self.weights, self.biases, strict=True)):
             if members is not None:  # parameters themselves otherwise: autocast casts each once per region
@@ -115,6 +150,22 @@ class StackedMLP(nn.Module):
             else:
                 x = torch.baddbmm(b, x, w)
         return x
+
+    def _fused_forward(self, x: torch.Tensor, members: slice | None, frozen: bool) -> torch.Tensor:
+        """`forward` member by member with `_FusedLinear` (bf16); the fp32 last layer as one float32 matmul per member."""
+        xs = x.to(torch.bfloat16).unbind(0)
+        last = len(self.weights) - 1
+        for i, (w, b) in enumerate(zip(self.weights, self.biases, strict=True)):
+            if members is not None:
+                w, b = w[members], b[members]
+            if frozen:
+                w, b = w.detach(), b.detach()
+            if i == last and self.fp32_output:
+                with torch.autocast("cpu", enabled=False):
+                    return torch.stack([torch.addmm(bm[0], xm.float(), wm) for xm, wm, bm in zip(xs, w, b, strict=True)])
+            w, b = w.to(torch.bfloat16), b.to(torch.bfloat16)
+            xs = [_FusedLinear.apply(xm, wm, bm[0], i < last) for xm, wm, bm in zip(xs, w, b, strict=True)]
+        return torch.stack(xs)
 
 
 def adam(params: list[nn.Parameter], lr: float) -> torch.optim.Adam:
