@@ -14,9 +14,11 @@ One update on a batch (o, a, r, o', done), the same rows for every agent:
          a'_j = (xi'_i(o'_i, G_i sample))_i, every agent sampling its own VAE
          Q(o, a; phi^k) <- y
   Eq. 8  Delta_i = 1/M sum_m [ Q_lam(o, (a_i, a^m_-i)) - Q_lam(o, (a^d_i, a^m_-i)) ],
-         a^m_-i: the others' dataset actions with subteam m of them set to the default
-         action a^d (zero vector); all 2^(N-1) subteams when 2^(N-1) <= M, else M
-         drawn uniformly per row
+         a_i agent i's dataset action, a^m_-i the others' actions (`partners`, below)
+         with subteam m of them set to the default action a^d (zero vector); every
+         subteam of the others enumerated (the exact expectation that sampling
+         estimates) whenever that takes no more joint values than sampling does
+         (2 N M), else M drawn uniformly per agent and row
   Eq. 9  Q~^k_i(o_i, a_i) <- Delta_i (no gradient through Delta_i); optionally weighted
          by clip(exp(Delta_i), 0, 10) (the release's weighting, off by default)
   actor  xi_i <- maximize Q~^1_i(o_i, xi_i(o_i, a~)), a~ ~ G_i(o_i): the value agent i
@@ -24,10 +26,21 @@ One update on a batch (o, a, r, o', done), the same rows for every agent:
   soft updates of phi' and xi'
 Execution, agent i on o_i alone: n candidates xi_i(o_i, G_i sample), argmax of Q~^1_i.
 
-With enumerated subteams, Eq. 8 is a fixed linear map of the 2^N joint values
-Q_lam(o, a with set S of agents at default), S over all subsets of agents:
-Delta_i = 2^-(N-1) * sum_S (-1)^[i in S] Q_lam(o, a^S), so the update evaluates
-each of those 2^N joint actions once instead of N * 2^N times.
+Partners (`partners`), where a^m_-i comes from (Eq. 8, Algorithm 1 lines 9-11):
+- "policy" (default, the paper's reading: agent i best-responds to "a set of the
+  other agents' policies", Section 3 and Fig. 3): agent j's action is its current
+  execution policy at o_j, the best under Q~^1_j of `partner_candidates`
+  perturbed samples of G_j(o_j) (the `act` rule, with fewer candidates), no
+  gradient; lines 9-11 with the partners' policies as the sampled set;
+- "data": the dataset's a_-i, as earlier versions did (lines 9-11 read with the
+  batch's joint action as the partners' sample).
+
+With enumerated subteams Eq. 8 is a fixed linear map of joint values, each
+joint action (which agents are at default, which act as in the data, which as
+their policy) evaluated once, whatever number of agents' sums it enters: with
+data partners the 2^N values Q_lam(o, a^S), S the agents at default, give
+Delta_i = 2^-(N-1) * sum_S (-1)^[i in S] Q_lam(o, a^S); with policy partners
+N 2^(N-1) + 2^N - 1 values.
 
 Ablations (flags): csaa=False regresses Q~_i to Q_lam(o, a) (w/o CSAA);
 subteams=False keeps only the empty subteam (w/o ST); clipped_double_q=False
@@ -72,7 +85,9 @@ class CastBCQContinuousConfig:
     kl_weight: float = 0.5
     log_std_min: float = -4.0  # VAE log-std clamp
     log_std_max: float = 15.0
-    latent_clip: float = 0.5  # sampled latents clipped to [-clip, clip] at decode time
+    # sampled latents clipped to [-clip, clip] at decode time: the release's code uses 0.05, its comment
+    # says 0.5 (BCQ's value, which this learner used before); the code's value is the paper preset's
+    latent_clip: float = 0.05
     actor_hidden: tuple[int, ...] = (400, 300)  # perturbation model
     phi: float = 0.001  # perturbation range, times half the action range (BCQ's default is 0.05)
     critic_hidden: tuple[int, ...] = (400, 300)  # joint critics and individual values Q~_i
@@ -82,7 +97,9 @@ class CastBCQContinuousConfig:
     lam: float = 0.9  # Eq. 10
     target_candidates: int = 10  # n in Eq. 6
     act_candidates: int = 100  # n at execution
-    subteam_samples: int = 6  # M; subteams are enumerated when 2^(N-1) <= M
+    subteam_samples: int = 6  # M; subteams are enumerated where that needs no more joint values than 2 N M samples
+    partners: str = "policy"  # a^m_-i in Eq. 8: "policy" (the partners' current policies) or "data" (the dataset's)
+    partner_candidates: int = 10  # candidates per partner policy action with partners="policy"
     csaa: bool = True  # False: w/o CSAA
     subteams: bool = True  # False: w/o ST
     clipped_double_q: bool = True  # False: w/o CD
@@ -93,7 +110,9 @@ class CastBCQContinuousConfig:
     def __post_init__(self) -> None:
         if not 0.0 <= self.lam <= 1.0:
             raise ValueError(f"lam must be in [0, 1], got {self.lam}")
-        for name in ("target_candidates", "act_candidates", "subteam_samples"):
+        if self.partners not in ("policy", "data"):
+            raise ValueError(f"partners must be 'policy' or 'data', got {self.partners!r}")
+        for name in ("target_candidates", "act_candidates", "subteam_samples", "partner_candidates"):
             if getattr(self, name) < 1:
                 raise ValueError(f"{name} must be positive, got {getattr(self, name)}")
         if self.phi < 0 or self.lr <= 0:
@@ -130,6 +149,7 @@ class CastBCQContinuous(TorchLearner):
         self.default = self.actions.stacked({a: d[None] for a, d in zip(self.agents, defaults, strict=True)})[:, 0]  # (N, W)
         self.own = torch.eye(n, dtype=torch.bool, device=self.device)  # own[i, j]: j is agent i itself
         self.enumerated = self._enumerate_variants(n)
+        self.partner_policies = cfg.partners == "policy" and cfg.csaa
 
     def components(self) -> dict[str, Any]:
         return {
@@ -152,34 +172,52 @@ class CastBCQContinuous(TorchLearner):
         return lambda joint_obs, joint_action: self.combined(network(torch.cat([joint_obs, joint_action], dim=-1)))
 
     # --- Eq. 8 -------------------------------------------------------------------
-    def _enumerate_variants(self, n: int) -> tuple[torch.Tensor, torch.Tensor] | None:
-        """Masked agents (V, 1, N) and Eq. 8's coefficients (N, V) when subteams are enumerated, else None."""
-        if not self.config.subteams:  # only the empty subteam: Delta_i = Q(a) - Q(a^d_i, a_-i)
-            masks = torch.cat([torch.zeros(1, n, dtype=torch.bool), torch.eye(n, dtype=torch.bool)])
-            coeff = torch.cat([torch.ones(n, 1), -torch.eye(n)], dim=1)
-        elif 2 ** (n - 1) <= self.config.subteam_samples:
-            masks = torch.tensor(list(itertools.product([False, True], repeat=n)))  # every subset S of the agents
-            coeff = torch.where(masks.T, -1.0, 1.0) / 2 ** (n - 1)  # (-1)^[i in S] / 2^(N-1)
-        else:
-            return None
-        return masks.unsqueeze(1).to(self.device), coeff.to(self.device)
+    def _enumerate_variants(self, n: int) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor] | None:
+        """Eq. 8 with every subteam listed, as (masks (V, 1, N), own (V, 1, N), coefficients (N, V)), or None to sample.
 
-    def _sampled_variants(self, batch: int) -> tuple[torch.Tensor, torch.Tensor]:
-        """(V = 2 N M, batch, N) masks, M uniform subteams per agent and row, and coefficients (N, V)."""
+        A variant is a joint action: agent j at default where masks[v, 0, j], else its
+        dataset action where own[v, 0, j], else its partner-policy action. Agent i's
+        terms are (a_i, a^S_-i) and (a^d_i, a^S_-i) over subteams S of the others, with
+        weight +-1 / (number of subteams); equal joint actions are merged, so with
+        data partners only the 2^N sets of agents at default remain.
+        """
+        cfg, data = self.config, self.config.partners == "data"
+        subteams = list(itertools.product([False, True], repeat=n)) if cfg.subteams else [(False,) * n]
+        weights: dict[tuple[tuple[bool, ...], tuple[bool, ...]], list[float]] = {}
+        for i in range(n):
+            others = [s for s in subteams if not s[i]]
+            for s in others:
+                for at_default, sign in ((False, 1.0), (True, -1.0)):
+                    mask = tuple(m or (j == i and at_default) for j, m in enumerate(s))
+                    own = tuple((data or j == i) and not mask[j] for j in range(n))
+                    weights.setdefault((mask, own), [0.0] * n)[i] += sign / len(others)
+        if len(weights) > 2 * n * cfg.subteam_samples and cfg.subteams:
+            return None
+        masks, own = (torch.tensor([key[k] for key in weights]).unsqueeze(1).to(self.device) for k in (0, 1))
+        return masks, own, torch.tensor(list(weights.values())).T.to(self.device)
+
+    def _sampled_variants(self, batch: int) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """(V = 2 N M, batch, N) masks, M uniform subteams per agent and row, own (V, 1, N) and coefficients (N, V)."""
         n, m = len(self.agents), self.config.subteam_samples
         coins = torch.rand(n, m, batch, n, generator=self.generator, device=self.device) < 0.5
         subteam = coins & ~self.own.view(n, 1, 1, n)  # agent i's teammates at default
         masks = torch.stack([subteam, subteam | self.own.view(n, 1, 1, n)], dim=1)  # (N, 2, M, B, N): (a_i, .), (a^d_i, .)
+        own = self.own.view(n, 1, 1, 1, n) | (self.config.partners == "data")  # agent i's own dataset action in its variants
         sign = torch.tensor([1.0, -1.0], device=self.device).view(1, 2, 1) / m
         coeff = torch.kron(torch.eye(n, device=self.device), sign.expand(1, 2, m).reshape(1, 2 * m))  # (N, N * 2M)
-        return masks.reshape(n * 2 * m, batch, n), coeff
+        return masks.reshape(n * 2 * m, batch, n), own.expand(n, 2, m, 1, n).reshape(n * 2 * m, 1, n), coeff
 
-    def counterfactual(self, joint_value: JointValue, joint_obs: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
-        """Eq. 8: Delta_i for every agent, (N, batch), from joint observations (batch, J_o) and actions (N, batch, W)."""
+    def counterfactual(
+        self, joint_value: JointValue, joint_obs: torch.Tensor, actions: torch.Tensor, partners: torch.Tensor | None = None
+    ) -> torch.Tensor:
+        """Eq. 8: Delta_i for every agent, (N, batch), from joint observations (batch, J_o), dataset actions
+        (N, batch, W) and the partners' actions (N, batch, W; None: the dataset's), all variants in one call."""
         n, batch, width = actions.shape
-        masks, coeff = self.enumerated if self.enumerated is not None else self._sampled_variants(batch)
+        masks, own, coeff = self.enumerated if self.enumerated is not None else self._sampled_variants(batch)
         v = masks.shape[0]
         team = actions.transpose(0, 1).unsqueeze(0)  # (1, B, N, W)
+        if partners is not None:
+            team = torch.where(own.unsqueeze(-1), team, partners.transpose(0, 1).unsqueeze(0))
         variants = torch.where(masks.unsqueeze(-1), self.default.view(1, 1, n, width), team)  # (V, B, N, W)
         values = joint_value(joint_obs.repeat(v, 1), self.actions.joint(variants).reshape(v * batch, -1))
         with torch.autocast(values.device.type, enabled=False):  # differences of values need float32, not bf16
@@ -192,18 +230,21 @@ class CastBCQContinuous(TorchLearner):
         joint_obs, joint_next_obs = self.encoder.joint(batch.observations), self.encoder.joint(batch.next_observations)
         actions = self.actions.stacked(batch.actions)  # (N, B, W)
         n, b, _ = actions.shape
-        k = cfg.target_candidates
+        k, kp = cfg.target_candidates, cfg.partner_candidates if self.partner_policies else 1
         with autocast(self.device, self.bf16):
             # Eq. 3: every agent's VAE
             noise = torch.randn(n, b, self.latent_dim, generator=self.generator, device=self.device)
             vae_loss = self.vae.loss(obs, actions, noise, self.actions.dim_counts, cfg.kl_weight)
 
             with torch.no_grad():
-                # one decoder pass: k candidates at every o' (Eq. 6) and one proposal at every o (the actor's)
-                next_rows = next_obs.repeat_interleave(k, dim=1)  # (N, B k, W_o)
-                rows = torch.cat([next_rows, obs], dim=1)
+                # one decoder pass: k candidates at every o' (Eq. 6) and kp at every o (the partners' policies;
+                # the first is the actor's proposal)
+                next_rows, obs_rows = next_obs.repeat_interleave(k, dim=1), obs.repeat_interleave(kp, dim=1)  # (N, B k, W_o)
+                rows = torch.cat([next_rows, obs_rows], dim=1)
                 proposals = self.vae.decode(rows, self.vae.prior(n, rows.shape[1], self.generator))
                 candidates = self.perturb_target(next_rows, proposals[:, : b * k])
+                here = proposals[:, b * k :].view(n, b, kp, -1)
+                partners = self._policy_actions(obs_rows, here) if self.partner_policies else None
                 # Eq. 6 with Eq. 10: the best of the k candidate joint actions under the target critics
                 next_value = self._joint_value(self.q_joint_target)(
                     joint_next_obs.repeat_interleave(k, dim=0), self.actions.joint(candidates.transpose(0, 1))
@@ -215,7 +256,7 @@ class CastBCQContinuous(TorchLearner):
             # Eq. 8 (or the plain joint value, w/o CSAA), then Eq. 9
             with torch.no_grad():
                 if cfg.csaa:
-                    target = self.counterfactual(self._joint_value(self.q_joint), joint_obs, actions)
+                    target = self.counterfactual(self._joint_value(self.q_joint), joint_obs, actions, partners)
                 else:
                     target = self.combined(q.unsqueeze(-1)).expand(n, b)
                 weights = target.exp().clamp(0, 10) if cfg.advantage_weighting else None
@@ -225,7 +266,7 @@ class CastBCQContinuous(TorchLearner):
             individual_loss = (errors if weights is None else weights * errors).mean(dim=-1).sum()
 
             # actor: each agent's perturbation raises its own Q~^1_i (weights frozen)
-            perturbed = self.perturb(obs, proposals[:, b * k :])
+            perturbed = self.perturb(obs, here[:, :, 0])
             actor_value = self.q_individual(torch.cat([obs, perturbed], dim=-1), members=slice(0, n), frozen=True)
             actor_loss = -actor_value.mean(dim=1).sum()
 
@@ -242,6 +283,14 @@ class CastBCQContinuous(TorchLearner):
             "joint_q_mean": q.mean().detach(),
             "individual_target_mean": target.mean(),
         }
+
+    def _policy_actions(self, obs_rows: torch.Tensor, proposals: torch.Tensor) -> torch.Tensor:
+        """Each agent's execution policy at its o_i: the best of the perturbed `proposals` (N, B, kp, W) under Q~^1_i."""
+        n, b, kp, width = proposals.shape
+        options = self.perturb(obs_rows, proposals.reshape(n, b * kp, width))
+        values = self.q_individual(torch.cat([obs_rows, options], dim=-1), members=slice(0, n)).view(n, b, kp)
+        best = values.argmax(dim=-1)  # (N, B)
+        return options.view(n, b, kp, width).gather(2, best.view(n, b, 1, 1).expand(n, b, 1, width)).squeeze(2)
 
     # --- decentralized execution ----------------------------------------------
     @torch.no_grad()

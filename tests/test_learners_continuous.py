@@ -21,7 +21,9 @@ from learners.bcq_continuous import CentralizedBCQContinuous, IndependentBCQCont
 from learners.cast_bcq_continuous import CastBCQContinuous
 from learners.cast_bcq_discrete import CastBCQDiscrete
 from learners.cli import resolve_run_settings
+from learners.common import networks
 from learners.common.icq import batch_softmax_weights
+from learners.common.networks import StackedMLP, adam
 from learners.common.precision import autocast, has_fast_bf16, resolve_bf16
 from learners.icq_ma import ICQMA, advantage_weights
 from learners.mabcq import MABCQ, mabcq_weights
@@ -268,8 +270,8 @@ def test_counterfactual_without_subteams_uses_only_the_empty_one():
 
 
 def test_sampled_subteams_for_many_agents_average_to_the_enumeration():
-    enumerated = cast([1, 1, 1, 1], subteam_samples=8)  # 2^3 = 8 subteams listed
-    sampled = cast([1, 1, 1, 1], subteam_samples=6)  # 8 > 6: M = 6 drawn per row
+    enumerated = cast([1, 1, 1, 1], subteam_samples=6)  # 4 * 8 + 15 = 47 joint values <= 2 N M = 48: listed
+    sampled = cast([1, 1, 1, 1], subteam_samples=2)  # 47 > 16: M = 2 drawn per agent and row
     assert enumerated.enumerated is not None and sampled.enumerated is None
     weights = torch.randn(16, generator=torch.Generator().manual_seed(0))
 
@@ -281,6 +283,132 @@ def test_sampled_subteams_for_many_agents_average_to_the_enumeration():
     exact = enumerated.counterfactual(q, torch.zeros(1, 8), actions[:, :1])[:, 0]
     estimate = sampled.counterfactual(q, torch.zeros(4000, 8), actions).mean(dim=1)
     assert torch.allclose(estimate, exact, atol=0.1)
+
+
+def test_enumeration_wherever_it_needs_no_more_joint_values_than_sampling():
+    """Data partners: 2^N values against 2 N M; policy partners: N 2^(N-1) + 2^N - 1 against 2 N M."""
+    assert cast([1] * 4, partners="data", subteam_samples=2).enumerated[0].shape[0] == 16  # 16 <= 16
+    assert cast([1] * 4, partners="data", subteam_samples=1).enumerated is None  # 16 > 8
+    assert cast([1] * 5, partners="data", subteam_samples=4).enumerated[0].shape[0] == 32  # 32 <= 40 (sampled before: 16 > 4)
+    assert cast([1, 1, 1], subteam_samples=6).enumerated[0].shape[0] == 3 * 4 + 7
+    assert cast([1, 1, 1], subteams=False).enumerated[0].shape[0] == 3 + 3  # (a_i, pi_-i) and (a^d_i, pi_-i) per agent
+
+
+def eq8_by_definition(q, actions, partners, default=0.0):
+    """Delta_i = mean over subteams S of the others of Q(a_i, p^S_-i) - Q(a^d_i, p^S_-i), by loops, one row."""
+    n, deltas = len(actions), []
+    for i in range(n):
+        others = [j for j in range(n) if j != i]
+        terms = []
+        for r in range(len(others) + 1):
+            for subteam in itertools.combinations(others, r):
+                team = [default if j in subteam else partners[j] for j in range(n)]
+                terms.append(q([*team[:i], actions[i], *team[i + 1 :]]) - q([*team[:i], default, *team[i + 1 :]]))
+        deltas.append(sum(terms) / len(terms))
+    return deltas
+
+
+@pytest.mark.parametrize("partners", ["data", "policy"])
+def test_exact_enumeration_is_eq8s_expectation_for_four_agents(partners):
+    """N = 4, M = 2: 2 N M = 16 >= the exact count, so the update lists the 8 subteams of every agent's 3 others."""
+    learner = cast([1, 1, 1, 1], partners=partners, subteam_samples=2 if partners == "data" else 6)
+    assert learner.enumerated is not None
+    weights = torch.arange(1.0, 5.0)
+
+    def q(joint_obs, joint_action):  # products make every subteam matter
+        return (joint_action * weights).sum(-1) + joint_action.prod(-1) + joint_action[..., 0] * joint_action[..., 2] ** 2
+
+    data, policy = [1.0, 2.0, -1.0, 3.0], [0.5, -2.0, 2.0, 1.5]
+    others = data if partners == "data" else policy
+    expected = eq8_by_definition(lambda a: float(q(None, torch.tensor(a))), data, others)
+    actions = torch.tensor(data).view(4, 1, 1)
+    got = learner.counterfactual(q, torch.zeros(1, 8), actions, None if partners == "data" else torch.tensor(policy).view(4, 1, 1))
+    assert torch.allclose(got[:, 0], torch.tensor(expected), atol=1e-5)
+
+
+def test_policy_partners_two_agents_by_hand():
+    """N = 2, partners' actions p from their policies, agent i's own action from the data: Q(x, y) = x y + x + 2 y."""
+    learner = cast([1, 1])
+    assert learner.config.partners == "policy"
+
+    def q(joint_obs, joint_action):
+        x, y = joint_action.unbind(-1)
+        return x * y + x + 2 * y
+
+    actions, partners = torch.tensor([3.0, 5.0]).view(2, 1, 1), torch.tensor([1.0, -1.0]).view(2, 1, 1)
+    got = learner.counterfactual(q, torch.zeros(1, 4), actions, partners)[:, 0]
+    # agent_0 (x = 3) with partner y = -1 or default 0: ((Q(3, -1) - Q(0, -1)) + (Q(3, 0) - Q(0, 0))) / 2 = ((-2 + 2) + 3) / 2
+    # agent_1 (y = 5) with partner x = 1 or 0: ((Q(1, 5) - Q(1, 0)) + (Q(0, 5) - Q(0, 0))) / 2 = ((16 - 1) + 10) / 2
+    assert got.tolist() == [1.5, 12.5]
+
+
+def test_policy_partners_act_as_the_execution_rule(spec, hopper):
+    """The partners' actions of Eq. 8 are `act`'s: the best of perturbed VAE samples under Q~^1_j, on o_j alone."""
+    learner, _ = trained("cast-bcq", spec, hopper, updates=30)
+    n, k = len(hopper.agents), learner.config.act_candidates
+    rows = [observations(hopper, row) for row in (0, 7)]
+    obs = torch.stack([learner.encoder.stacked({a: r[a][None] for a in hopper.agents})[:, 0] for r in rows], dim=1)  # (N, 2, W_o)
+    obs_rows = obs.repeat_interleave(k, dim=1)
+    with torch.no_grad(), autocast(learner.device, learner.bf16):  # as inside the update
+        proposals = learner.vae.decode(obs_rows, learner.vae.execution_latents.repeat(1, 2, 1)).view(n, 2, k, -1)
+        got = learner._policy_actions(obs_rows, proposals)
+    for b, row in enumerate(rows):
+        acted = learner.act(row)
+        for i, agent in enumerate(hopper.agents):
+            width = len(acted[agent])
+            assert np.allclose(got[i, b, :width].numpy(), acted[agent], atol=1e-6)
+
+
+def test_partners_and_latent_clip_presets(spec, hopper):
+    paper = learners.make("cast-bcq", spec, device="cpu")
+    assert paper.config.partners == "policy" and paper.config.latent_clip == 0.05  # the release's code value
+    for partners in ("policy", "data"):
+        _, metrics = trained("cast-bcq", spec, hopper, updates=20, partners=partners)
+        assert all(np.isfinite(float(v)) for v in metrics.values())
+    with pytest.raises(ValueError, match="partners must be"):
+        learners.make("cast-bcq", spec, partners="dataset", device="cpu")
+
+
+def test_padded_hidden_units_stay_zero_and_change_nothing():
+    """StackedMLP(pad_to=32): 40 -> 64 and 33 -> 64 wide, the same function and gradients as without padding."""
+    torch.manual_seed(0)
+    padded = StackedMLP(2, 5, (40, 33), 3, torch.Generator().manual_seed(1), pad_to=32)
+    plain = StackedMLP(2, 5, (40, 33), 3, torch.Generator().manual_seed(1))
+    assert [tuple(w.shape) for w in padded.weights] == [(2, 5, 64), (2, 64, 64), (2, 64, 3)]
+    optimizer = adam(list(padded.parameters()), 1e-2)
+    for _ in range(5):
+        x = torch.randn(2, 16, 5)
+        optimizer.zero_grad()
+        padded(x).square().sum().backward()
+        optimizer.step()
+    assert padded.weights[0][:, :, 40:].abs().sum() == 0 and padded.biases[0][:, :, 40:].abs().sum() == 0
+    assert padded.weights[1][:, 40:].abs().sum() == 0 and padded.weights[1][:, :, 33:].abs().sum() == 0
+    assert padded.weights[2][:, 33:].abs().sum() == 0
+    with torch.no_grad():
+        for layer, (w, b) in enumerate(zip(plain.weights, plain.biases, strict=True)):
+            w.copy_(padded.weights[layer][:, : w.shape[1], : w.shape[2]])
+            b.copy_(padded.biases[layer][:, :, : b.shape[2]])
+    x = torch.randn(2, 16, 5)
+    assert torch.allclose(padded(x), plain(x), atol=1e-6)
+
+
+def test_fused_bf16_layers_match_batched_matmuls(monkeypatch):
+    """Under bf16 autocast on CPU the fused oneDNN path gives the batched-matmul path's outputs and gradients."""
+    net = StackedMLP(3, 7, (40, 33), 2, torch.Generator().manual_seed(0), fp32_output=True, pad_to=32)
+    x = torch.randn(3, 50, 7, requires_grad=True)
+
+    def run():
+        with autocast(torch.device("cpu"), enabled=True):
+            y = net(x)
+        net.zero_grad()
+        x.grad = None
+        y.square().sum().backward()
+        return [y.detach(), x.grad, *(p.grad for p in net.parameters())]
+
+    fused = run()
+    monkeypatch.setattr(networks, "_fused_bf16", lambda _: False)
+    batched = run()
+    assert all(torch.allclose(a, b, rtol=1e-2, atol=1e-3) for a, b in zip(fused, batched, strict=True))
 
 
 def test_ablation_flags_change_the_networks_and_targets(spec, hopper):
