@@ -34,6 +34,8 @@ Data are synthetic arrays with the tasks' exact spaces; speed does not depend
 on their values. Each process keeps freed memory mapped, as `ma-offline train`
 does (`keep_freed_memory`).
 
+`--hyperparameters` overrides settings of the new tree's learners (e.g.
+'{"partners": "data", "latent_clip": 0.5}', CAST-BCQ as commit 07e5280 ran it).
 A/B against an older tree: `--baseline` takes a directory holding an exported
 tree or a git commit (exported with `git archive` to a temporary directory)
 and runs every measurement as new, old, new, old, ... (`--rounds` pairs) in
@@ -113,14 +115,14 @@ def synthetic(env_id: str, transitions: int = 100_000, episode_length: int = 100
 
 
 def matmul_peak(dtype: torch.dtype, n: int = 4096, repeats: int = 3) -> float:
-    """Best single-thread GFLOP/s of an n x n x n matmul."""
+    """Best single-thread GFLOP per CPU-second of an n x n x n matmul."""
     a, b = torch.randn(n, n).to(dtype), torch.randn(n, n).to(dtype)
     a @ b  # warm up
     best = float("inf")
     for _ in range(repeats):
-        start = time.perf_counter()
+        start = time.process_time()  # CPU time, as the rates: a loaded machine gives this process part of a core
         a @ b
-        best = min(best, time.perf_counter() - start)
+        best = min(best, time.process_time() - start)
     return 2 * n**3 / best / 1e9
 
 
@@ -135,11 +137,12 @@ def measure(job: dict) -> dict:
     keep_freed_memory()
     dataset = synthetic(TASKS[job["task"]])
     spec = learners.LearnerSpec.from_dataset(dataset)
-    learner = learners.make(job["learner"], spec, seed=0, preset=job["preset"], bf16=job["precision"] == "bf16", device="cpu")
+    extra = job.get("hyperparameters", {})
+    learner = learners.make(job["learner"], spec, seed=0, preset=job["preset"], bf16=job["precision"] == "bf16", device="cpu", **extra)
     rng, batch = np.random.default_rng(0), BATCH[job["preset"]]
     for _ in range(job["warmup"]):
         learner.update(dataset.sample(batch, rng).to_torch())
-    twin = learners.make(job["learner"], spec, seed=0, preset=job["preset"], bf16=False, device="cpu")
+    twin = learners.make(job["learner"], spec, seed=0, preset=job["preset"], bf16=False, device="cpu", **extra)
     counter = FlopCounterMode(display=False)
     with counter:
         twin.update(dataset.sample(batch, np.random.default_rng(1)).to_torch())
@@ -189,6 +192,7 @@ def main() -> None:
     parser.add_argument("--warmup", type=int, default=3)
     parser.add_argument("--baseline", default=None, help="a directory with an older tree, or a git commit: A/B ratios")
     parser.add_argument("--rounds", type=int, default=3, help="new/old pairs per measurement with --baseline")
+    parser.add_argument("--hyperparameters", default="{}", help="JSON overrides for the new tree's learners only")
     parser.add_argument("--worker", default=None, help=argparse.SUPPRESS)
     args = parser.parse_args()
     if args.worker is not None:
@@ -200,7 +204,9 @@ def main() -> None:
         baseline = Path(args.baseline) if Path(args.baseline).is_dir() else export_commit(args.baseline)
     commit = subprocess.run(["git", "-C", str(ROOT), "rev-parse", "--short", "HEAD"], capture_output=True, text=True).stdout.strip()
     print(f"torch {torch.__version__}, 1 thread per process, CPU affinity {sorted(os.sched_getaffinity(0))}, load {os.getloadavg()[0]:.2f}")
-    print(f"new: {ROOT} (HEAD {commit}, working tree as is)" + (f"; old: {baseline} ({args.baseline})" if baseline else ""))
+    print(f"new: {ROOT} (HEAD {commit}, working tree as is), overrides {args.hyperparameters}")
+    if baseline:
+        print(f"old: {baseline} ({args.baseline})")
 
     peaks: dict[str, list[float]] = {"fp32": [], "bf16": []}
 
@@ -219,10 +225,11 @@ def main() -> None:
                 for precision in args.precisions.split(","):
                     job = {"task": task, "learner": name, "preset": preset, "precision": precision, "warmup": args.warmup}
                     job["iterations"] = args.iterations or ITERATIONS[preset]
+                    new_job = job | {"hyperparameters": json.loads(args.hyperparameters)}
                     key = (preset, task, name, precision)
                     new = []
                     for _ in range(args.rounds if baseline else 1):
-                        new.append(run_job(job, ROOT))
+                        new.append(run_job(new_job, ROOT))
                         if baseline:
                             old = run_job(job, baseline)
                             ratios.setdefault(key, []).append(new[-1]["cpu_rate"] / old["cpu_rate"])

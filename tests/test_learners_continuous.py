@@ -405,7 +405,11 @@ def test_fused_bf16_layers_match_batched_matmuls(monkeypatch):
         y.square().sum().backward()
         return [y.detach(), x.grad, *(p.grad for p in net.parameters())]
 
+    monkeypatch.setattr(networks, "FUSED_MIN_ROWS", 0)  # 50 rows
+    calls, apply = [], networks._FusedLinear.apply
+    monkeypatch.setattr(networks._FusedLinear, "apply", lambda *args: calls.append(1) or apply(*args))
     fused = run()
+    assert len(calls) == 3 * 2  # members x hidden layers; the fp32 last layer is a float32 matmul
     monkeypatch.setattr(networks, "_fused_bf16", lambda _: False)
     batched = run()
     assert all(torch.allclose(a, b, rtol=1e-2, atol=1e-3) for a, b in zip(fused, batched, strict=True))

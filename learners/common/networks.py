@@ -2,7 +2,7 @@
 
 `StackedMLP` holds one MLP per member (agent, or twin critic head) as stacked
 weight tensors and runs all members in one batched matmul (`torch.baddbmm`).
-Under bf16 autocast on CPU each layer of each member is instead one oneDNN
+Under bf16 autocast on CPU, with many rows, each layer of each member is one oneDNN
 matmul with the bias and the ReLU applied as post-ops (`_FusedLinear`): a
 batched matmul with a bias first copies the broadcast bias into its output and
 a ReLU then reads and writes it again, which measured here 1.6-1.9x the time of
@@ -77,6 +77,9 @@ def relu_(x: torch.Tensor) -> torch.Tensor:
     return torch.relu_(x)
 
 
+# below this many rows the per-member calls of `_FusedLinear` cost more Python time than the fused call saves
+# (cpu preset CAST-BCQ: 0.99-1.03x commit 07e5280 fused at every size, 1.12-1.20x fused from 2048 rows)
+FUSED_MIN_ROWS = 2048
 AMX_WIDTH = 32  # bf16 elements per AMX tile row: hidden widths that are multiples of it run up to ~1.4x faster
 
 
@@ -134,7 +137,7 @@ class StackedMLP(nn.Module):
         count = self.members if members is None else len(range(*members.indices(self.members)))
         if x.dim() == 2:
             x = x.unsqueeze(0).expand(count, -1, -1)
-        if _fused_bf16(x):
+        if _fused_bf16(x) and x.shape[1] >= FUSED_MIN_ROWS:
             return self._fused_forward(x, members, frozen)
         last = len(self.weights) - 1
         for i, (w, b) in enumerate(zip(self.weights, self.biases, strict=True)):
