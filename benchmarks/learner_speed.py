@@ -26,7 +26,8 @@ Then it projects the core-hours of the paper-budget Table 2 sweep (issue 8):
 5 learners x 3 medium-expert datasets x 3 seeds, plus CAST-BCQ's 3 ablations x 3
 seeds on HalfCheetah, 2e4 updates at batch 1024 each, paper preset, from the
 measured paper-preset rates (the ablations at CAST-BCQ's rate: each does at
-most its work). The training figure is the update loop alone; the evaluation
+most its work). The training figure is the update loop alone, printed next to
+the floor set by arithmetic (the updates' FLOPs at the matmul peak); the evaluation
 figure (every 100 updates, 10 episodes of up to 1000 steps, act() only) is
 printed next to it.
 
@@ -253,10 +254,10 @@ def main() -> None:
         for (preset, task, name, precision), values in ratios.items():
             spread = f"{min(values):.2f} / {statistics.median(values):.2f} / {max(values):.2f}"
             print(f"  {preset:<6} {task:<16} {name:<9} {precision:<5} {spread}")
-    project(results, args.precisions.split(",")[-1])
+    project(results, args.precisions.split(",")[-1], best)
 
 
-def project(results: dict, precision: str) -> None:
+def project(results: dict, precision: str, peaks: dict[str, float]) -> None:
     """Core-hours of the paper-budget Table 2 sweep from the paper-preset rates, where every one was measured."""
     needed = [("paper", task, name, precision) for task in TASKS for name in LEARNERS]
     missing = [k for k in needed if k not in results]
@@ -266,6 +267,7 @@ def project(results: dict, precision: str) -> None:
     runs = [(task, name) for task in TASKS for name in LEARNERS for _ in range(SWEEP_SEEDS)]
     runs += [("halfcheetah-2x3", "cast-bcq")] * (SWEEP_ABLATIONS * SWEEP_SEEDS)
     train_hours = sum(SWEEP_UPDATES / results["paper", t, n, precision]["cpu_rate"] for t, n in runs) / 3600
+    floor_hours = sum(SWEEP_UPDATES * results["paper", t, n, precision]["gflop"] for t, n in runs) / peaks[precision] / 3600
     acts = SWEEP_UPDATES // EVAL_EVERY * EVAL_EPISODES * EPISODE_STEPS
     eval_hours = sum(acts * results["paper", t, n, precision]["act_ms"] / 1e3 for t, n in runs) / 3600
     print(
@@ -273,6 +275,7 @@ def project(results: dict, precision: str) -> None:
         f"{train_hours:.1f} core-hours of updates; evaluation every {EVAL_EVERY} updates x {EVAL_EPISODES} episodes "
         f"x {EPISODE_STEPS} steps adds {eval_hours:.1f} core-hours of act() (environment steps excluded)"
     )
+    print(f"the same updates' FLOPs at 100% of the {precision} matmul peak ({peaks[precision]:.0f} GFLOP/s): {floor_hours:.1f} core-hours")
 
 
 if __name__ == "__main__":
