@@ -34,6 +34,13 @@ Partners (`partners`), where a^m_-i comes from (Eq. 8, Algorithm 1 lines 9-11):
   gradient; lines 9-11 with the partners' policies as the sampled set;
 - "data": the dataset's a_-i, as earlier versions did (lines 9-11 read with the
   batch's joint action as the partners' sample).
+The policy reading decodes `partner_candidates` more VAE samples per row at o
+(in the same decoder call as Eq. 6's): paper preset, HalfCheetah 2x3, 100 instead
+of 64 GFLOP per update.
+
+Where the release's code and its text (or comments) disagree, the defaults (the
+"paper" preset) take the code's value: the decode-time latent clip is 0.05
+(its comment and BCQ say 0.5, which this learner used before).
 
 With enumerated subteams Eq. 8 is a fixed linear map of joint values, each
 joint action (which agents are at default, which act as in the data, which as
