@@ -326,6 +326,21 @@ def test_exact_enumeration_is_eq8s_expectation_for_four_agents(partners):
     assert torch.allclose(got[:, 0], torch.tensor(expected), atol=1e-5)
 
 
+def test_sampled_subteams_with_policy_partners_average_to_the_enumeration():
+    enumerated, sampled = cast([1, 1, 1, 1], subteam_samples=6), cast([1, 1, 1, 1], subteam_samples=2)
+    assert enumerated.enumerated is not None and sampled.enumerated is None
+
+    def q(joint_obs, joint_action):
+        return (joint_action * torch.arange(1.0, 5.0)).sum(-1) + joint_action.prod(-1)
+
+    rows = 100_000
+    actions = torch.tensor([1.0, 2.0, -1.0, 3.0]).view(4, 1, 1).expand(4, rows, 1)
+    partners = torch.tensor([0.5, -2.0, 2.0, 1.5]).view(4, 1, 1).expand(4, rows, 1)
+    exact = enumerated.counterfactual(q, torch.zeros(1, 8), actions[:, :1], partners[:, :1])[:, 0]
+    estimate = sampled.counterfactual(q, torch.zeros(rows, 8), actions, partners).mean(dim=1)
+    assert torch.allclose(estimate, exact, atol=0.15)  # per-row terms within +-12: the mean's std is below 0.04
+
+
 def test_policy_partners_two_agents_by_hand():
     """N = 2, partners' actions p from their policies, agent i's own action from the data: Q(x, y) = x y + x + 2 y."""
     learner = cast([1, 1])
