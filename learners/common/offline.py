@@ -1,0 +1,118 @@
+"""Small pieces shared by the actor-critic baselines (BC, MA-TD3+BC, IQL, OMAR, CFCQL).
+
+Everything works on the stacked layout of `StackedMLP`: (agents, batch, width),
+each agent's observation and action zero-padded to the widest. `BoxActions`
+pads the bounds with zeros, so a padded action slot is pinned to 0 by
+`squash` and `clamp`, and `real_dims` (1 on an agent's real dims, 0 on
+padding) keeps it out of every loss.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterable, Mapping
+from typing import Any
+
+import numpy as np
+import torch
+
+from learners.common.base import TorchLearner
+from learners.common.encoding import BoxActions
+from learners.common.networks import StackedMLP
+
+
+def squash(raw: torch.Tensor, actions: BoxActions) -> torch.Tensor:
+    """center + half-range * tanh(raw): (N, rows, W) network outputs -> actions inside each agent's box."""
+    center, scale = (actions.high + actions.low) / 2, (actions.high - actions.low) / 2
+    return center + scale * torch.tanh(raw)
+
+
+def clamp(x: torch.Tensor, actions: BoxActions) -> torch.Tensor:
+    """(N, rows, W) or (N, rows, k, W) clamped to each agent's box."""
+    low, high = actions.low, actions.high
+    if x.dim() == 4:
+        low, high = low.unsqueeze(2), high.unsqueeze(2)
+    return torch.maximum(torch.minimum(x, high), low)
+
+
+def half_range(actions: BoxActions) -> torch.Tensor:
+    """(N, 1, W): (high - low) / 2, 0 on padded dims (TD3's max_action, per dim)."""
+    return (actions.high - actions.low) / 2
+
+
+def real_dims(actions: BoxActions) -> torch.Tensor:
+    """(N, 1, W) float: 1 on each agent's real action dims, 0 on padding."""
+    return (actions.high > actions.low).float()
+
+
+def per_agent_mse(x: torch.Tensor, y: torch.Tensor, actions: BoxActions) -> torch.Tensor:
+    """(N,): each agent's mean squared error over the batch and its real dims (torch's mse_loss, per agent)."""
+    mask = real_dims(actions)
+    return ((x - y).square() * mask).sum(dim=(1, 2)) / (x.shape[1] * actions.dim_counts)
+
+
+def log_uniform_density(actions: BoxActions) -> torch.Tensor:
+    """(N,): log of the uniform density on each agent's box, -sum log(high - low) over its real dims."""
+    width = (actions.high - actions.low)[:, 0]
+    return -torch.where(width > 0, width, torch.ones_like(width)).log().sum(dim=-1)
+
+
+def gaussian_log_density(noise: torch.Tensor, std: float, dims: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+    """log N(noise; 0, std^2 I) over the real dims: noise (..., W), mask broadcastable to it, dims the count per row."""
+    return -0.5 * (noise.square() * mask).sum(dim=-1) / std**2 - dims * math.log(std * math.sqrt(2 * math.pi))
+
+
+def twin(network: StackedMLP, x: torch.Tensor, members: int) -> torch.Tensor:
+    """(2, members, rows): both heads of twin critics stored head-major (member k * members + j is head k of j)."""
+    if x.dim() == 2:
+        return network(x).view(2, members, -1)
+    return network(x.repeat(2, 1, 1)).view(2, members, -1)
+
+
+def expectile_loss(diff: torch.Tensor, expectile: float) -> torch.Tensor:
+    """IQL's asymmetric L2, |tau - 1(u < 0)| u^2 elementwise, for u = Q - V (Kostrikov et al. 2022, Eq. 5)."""
+    weight = torch.where(diff > 0, expectile, 1 - expectile)
+    return weight * diff.square()
+
+
+def clip_grad_norm_per_member(modules: Iterable[StackedMLP], max_norm: float) -> None:
+    """torch's clip_grad_norm_ for each member of each stacked network on its own (each agent's network, each head).
+
+    The releases clip every agent's networks separately; the stacked parameters
+    hold all agents, so the norm is taken over each member's slice.
+    """
+    for module in modules:
+        grads = [p.grad for p in module.parameters() if p.grad is not None]
+        if not grads:
+            continue
+        squares = torch.stack([g.square().flatten(1).sum(dim=1) for g in grads]).sum(dim=0)  # (members,)
+        factor = (max_norm / (squares.sqrt() + 1e-6)).clamp(max=1.0)
+        for g in grads:
+            g.mul_(factor.view(-1, *([1] * (g.dim() - 1))))
+
+
+def stacked_observations(learner: Any, observations: Mapping[str, Any]) -> torch.Tensor:
+    """(N, 1, W): one unbatched observation per agent, as `act` receives them."""
+    return learner.encoder.stacked({a: np.asarray(observations[a])[None] for a in learner.agents})
+
+
+class CountingLearner(TorchLearner):
+    """`TorchLearner` that counts its updates (delayed actor updates) and checkpoints the count.
+
+    `held` keeps the metrics of the last delayed step, reported by every update
+    in between (the logged columns stay the same) and saved with the count.
+    """
+
+    updates: int = 0
+    held: dict[str, torch.Tensor]
+
+    def state_dict(self) -> dict[str, Any]:
+        state = super().state_dict()
+        state["updates"] = self.updates
+        state["held"] = {k: v.detach().cpu() for k, v in self.held.items()}
+        return state
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        super().load_state_dict(state)
+        self.updates = int(state["updates"])
+        self.held = {k: v.to(self.device) for k, v in state["held"].items()}
