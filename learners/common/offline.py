@@ -116,3 +116,76 @@ class CountingLearner(TorchLearner):
         super().load_state_dict(state)
         self.updates = int(state["updates"])
         self.held = {k: v.to(self.device) for k, v in state["held"].items()}
+
+
+def conservative_gap(q_data: torch.Tensor, q_sampled: torch.Tensor, temperature: float = 1.0) -> torch.Tensor:
+    """CQL's regularizer per row: T * logsumexp_j(Q(o, a_j) / T) - Q(o, a_data) (Kumar et al. 2020, Eq. 4, CQL(H)).
+
+    `q_sampled` (..., samples) holds the sampled actions' values already corrected
+    by their log-density (importance sampling, as CQL's release), `q_data` (...)
+    the dataset action's. Positive where the sampled actions look better than the
+    data's: minimizing it pushes their values down and the data's up.
+    """
+    return temperature * torch.logsumexp(q_sampled / temperature, dim=-1) - q_data
+
+
+def cql_samples(
+    policy_now: torch.Tensor, policy_next: torch.Tensor, count: int, noise_std: float, actions: BoxActions, generator: torch.Generator
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """The actions CQL's logsumexp runs over, per agent and row, with their log-densities (OMAR's and CFCQL's releases).
+
+    `count` of each: uniform in the box; pi_i(o_i) + noise; pi_i(o'_i) + noise,
+    noise ~ N(0, (noise_std * half-range)^2), clamped to the box (the density is the
+    unclamped one, as the releases). Inputs (N, B, W) without gradient;
+    returns samples (N, B, 3 count, W) and log-densities (N, B, 3 count).
+    """
+    n, b, w = policy_now.shape
+    device, mask, scale = policy_now.device, real_dims(actions), half_range(actions)
+    uniform = torch.rand(n, b, count, w, generator=generator, device=device)
+    uniform = actions.low.unsqueeze(2) + (actions.high - actions.low).unsqueeze(2) * uniform
+    eps = torch.randn(n, b, 2 * count, w, generator=generator, device=device) * noise_std * mask.unsqueeze(2)
+    centers = torch.cat([policy_now.unsqueeze(2).expand(-1, -1, count, -1), policy_next.unsqueeze(2).expand(-1, -1, count, -1)], dim=2)
+    noisy = clamp(centers + eps * scale.unsqueeze(2), actions)
+    dims = actions.dim_counts.view(n, 1, 1)
+    log_scale = torch.where(scale > 0, scale, torch.ones_like(scale)).log().sum(dim=-1, keepdim=True)  # (N, 1, 1)
+    log_noisy = gaussian_log_density(eps, noise_std, dims, mask.unsqueeze(2)) - log_scale
+    log_uniform = log_uniform_density(actions).view(n, 1, 1).expand(n, b, count)
+    return torch.cat([uniform, noisy], dim=2), torch.cat([log_uniform, log_noisy], dim=2)
+
+
+def cem_search(
+    q_fn: Any,
+    rows: int,
+    actions: BoxActions,
+    mu: float,
+    sigma: float,
+    iterations: int,
+    samples: int,
+    elites: int,
+    generator: torch.Generator,
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """OMAR's zeroth-order search (Pan et al. 2022, Sec. 4.2): cross-entropy iterations on a diagonal Gaussian per agent and row.
+
+    Starts at N(center + mu * h, (sigma * h)^2) (h the half-range), draws `samples`
+    actions clamped to the box, keeps the `elites` best under `q_fn` (together
+    with the previous iteration's elites), refits mean and std to them. Returns the
+    best action found and its value: (N, rows, W) and (N, rows). `q_fn` maps
+    (N, rows, k, W) actions to (N, rows, k) values.
+    """
+    n, w = len(actions.dims), actions.width
+    device, scale = actions.low.device, half_range(actions)
+    center = (actions.high + actions.low) / 2
+    mean = (center + mu * scale).expand(n, rows, w)
+    std = (sigma * scale).expand(n, rows, w)
+    kept_actions = kept_values = None
+    for _ in range(iterations):
+        eps = torch.randn(n, rows, samples, w, generator=generator, device=device)
+        drawn = clamp(mean.unsqueeze(2) + std.unsqueeze(2) * eps, actions)
+        values = q_fn(drawn)
+        if kept_actions is not None:
+            drawn, values = torch.cat([drawn, kept_actions], dim=2), torch.cat([values, kept_values], dim=2)
+        kept_values, index = values.topk(elites, dim=2)
+        kept_actions = drawn.gather(2, index.unsqueeze(-1).expand(-1, -1, -1, w))
+        mean, std = kept_actions.mean(dim=2), kept_actions.std(dim=2)
+    best = values.argmax(dim=2, keepdim=True)
+    return drawn.gather(2, best.unsqueeze(-1).expand(-1, -1, -1, w)).squeeze(2), values.gather(2, best).squeeze(2)
