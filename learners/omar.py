@@ -22,8 +22,10 @@ Defaults (the "paper" preset): the release's multi-agent MuJoCo settings
 (the OMAR code as shipped with CFCQL's release, `main.py` for HalfCheetah):
 256-256 networks, Adam lr 3e-4, gamma 0.99, tau 0.005, batch 256 (the training
 loop's), CQL alpha 1.0 and temperature 1.0 with 10 samples of each kind and
-noise 0.2, CEM 2 iterations x 50 samples, 5 elites, mu 0, sigma 2.0, and the
-release's default coe 1.0 (its --omar_coe, set per dataset there). "cpu" is the same.
+noise 0.2, CEM 2 iterations x 50 samples, 5 elites, mu 0, sigma 2.0; coe and
+alpha are set per dataset in the release (`RELEASE_PER_DATASET`, HalfCheetah):
+the defaults are its "medium" pair, coe 0.7 and alpha 1.0 (pass another pair
+with `--hyper`). "cpu" is the same.
 Deviations: the release clips the norm of each agent's twin critic together,
 here each head's (and each actor's) norm is clipped on its own (stacked
 parameters hold all agents); CEM's mean and std are in units of each agent's
@@ -58,6 +60,15 @@ from learners.interface import LearnerSpec
 from ma_offline_envs import TorchBatch
 
 
+# the release's (coe, cql_alpha) per HalfCheetah dataset kind (its env_config_map)
+RELEASE_PER_DATASET: dict[str, dict[str, float]] = {
+    "random": {"coe": 1.0, "cql_alpha": 0.1},
+    "medium-replay": {"coe": 0.9, "cql_alpha": 0.4},
+    "medium": {"coe": 0.7, "cql_alpha": 1.0},
+    "expert": {"coe": 0.5, "cql_alpha": 1.7},
+}
+
+
 @dataclass(frozen=True)
 class OMARConfig:
     """The release's multi-agent MuJoCo values (the "paper" preset); "cpu" is the same (already 256 wide)."""
@@ -73,7 +84,7 @@ class OMARConfig:
     cql_temperature: float = 1.0  # T of the logsumexp
     cql_samples: int = 10  # of each kind: uniform, pi(o) + noise, pi(o') + noise
     cql_noise: float = 0.2  # std of the noise on the policy's actions, in half-ranges
-    coe: float = 1.0  # OMAR's tau: weight of the imitation of the rectified action against -Q
+    coe: float = 0.7  # OMAR's tau: weight of the imitation of the rectified action against -Q
     cem_iterations: int = 2
     cem_samples: int = 50
     cem_elites: int = 5

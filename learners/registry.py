@@ -59,6 +59,12 @@ BUILTIN: dict[str, Callable[..., Any]] = {
     "i-icq": _by_action_space("learners.icq_discrete:IndependentICQDiscrete", None),
     "mabcq": _by_action_space(None, "learners.mabcq:MABCQ"),
     "icq-ma": _by_action_space(None, "learners.icq_ma:ICQMA"),
+    # the offline MARL baselines of today's comparisons (issue 12)
+    "bc": _by_action_space("learners.bc:BCDiscrete", "learners.bc:BCContinuous"),
+    "matd3bc": _by_action_space(None, "learners.matd3bc:MATD3BC"),
+    "iql": _by_action_space(None, "learners.iql:IQL"),
+    "omar": _by_action_space(None, "learners.omar:OMAR"),
+    "cfcql": _by_action_space(None, "learners.cfcql:CFCQL"),
 }
 
 _registered: dict[str, Callable[..., Any] | str] = {}

@@ -30,6 +30,8 @@ from learners.common.training import TrainConfig
 from learners.experiments.runs import BACKENDS, Run, execute_all, plot_curves, slug, versions
 
 LEARNERS = {"cast-bcq": "CAST-BCQ", "bcq": "BCQ", "i-bcq": "I-BCQ", "mabcq": "MABCQ", "icq-ma": "ICQ-MA"}
+# opt-in (`--learner bc --learner iql ...`): the default sweep stays the paper's Table 2 set above
+BASELINES = {"bc": "BC", "matd3bc": "MA-TD3+BC", "iql": "IQL", "omar": "OMAR", "cfcql": "CFCQL"}
 ABLATIONS = {"CAST-BCQ w/o CSAA": {"csaa": False}, "CAST-BCQ w/o ST": {"subteams": False}, "CAST-BCQ w/o CD": {"clipped_double_q": False}}
 MEDIUM_EXPERT = (
     "mamujoco/halfcheetah-2x3/medium-expert-v0",
@@ -70,7 +72,7 @@ class SweepConfig:
 
     def variants(self, dataset_id: str) -> list[tuple[str, str, dict[str, Any]]]:
         """(label, learner, hyperparameters) trained on `dataset_id`."""
-        chosen = [(LEARNERS.get(name, name), name, {}) for name in self.learners]
+        chosen = [({**LEARNERS, **BASELINES}.get(name, name), name, {}) for name in self.learners]
         if dataset_id == self.ablations_on and "cast-bcq" in self.learners:
             chosen += [(label, "cast-bcq", hyper) for label, hyper in ABLATIONS.items()]
         return chosen
