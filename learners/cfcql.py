@@ -150,7 +150,9 @@ class CFCQL(CountingLearner):
                 next_actions = clamp(self.pi(next_obs, self.actor_target) + eps * half_range(self.actions), self.actions)
                 q_next = twin(self.critic_target, self.q_input(next_states, next_actions.transpose(0, 1)), 1)
                 y = batch.rewards + cfg.gamma * batch.not_done * q_next.min(dim=0).values[0]  # (B,)
-                sampled, log_density = cql_samples(self.pi(obs), self.pi(next_obs), cfg.cql_samples, cfg.cql_noise, self.actions, self.generator)
+                sampled, log_density = cql_samples(
+                    self.pi(obs), self.pi(next_obs), cfg.cql_samples, cfg.cql_noise, self.actions, self.generator
+                )
                 k = sampled.shape[2]
                 candidates = counterfactual_actions(actions, sampled)  # (N, B, k, N, W)
             q = twin(self.critic, self.q_input(states, actions.transpose(0, 1)), 1)[:, 0]  # (2, B)

@@ -59,7 +59,6 @@ from learners.common.precision import autocast
 from learners.interface import LearnerSpec
 from ma_offline_envs import TorchBatch
 
-
 # the release's (coe, cql_alpha) per HalfCheetah dataset kind (its env_config_map)
 RELEASE_PER_DATASET: dict[str, dict[str, float]] = {
     "random": {"coe": 1.0, "cql_alpha": 0.1},
@@ -149,7 +148,9 @@ class OMAR(TorchLearner):
             with torch.no_grad():
                 q_next = twin(self.critic_target, torch.cat([next_obs, self.pi(next_obs, self.actor_target)], dim=-1), n)
                 y = batch.rewards + cfg.gamma * batch.not_done * q_next.min(dim=0).values  # (N, B)
-                sampled, log_density = cql_samples(self.pi(obs), self.pi(next_obs), cfg.cql_samples, cfg.cql_noise, self.actions, self.generator)
+                sampled, log_density = cql_samples(
+                    self.pi(obs), self.pi(next_obs), cfg.cql_samples, cfg.cql_noise, self.actions, self.generator
+                )
             q = twin(self.critic, torch.cat([obs, actions], dim=-1), n)  # (2, N, B)
             k = sampled.shape[2]
             x = torch.cat([obs.unsqueeze(2).expand(-1, -1, k, -1), sampled], dim=-1).reshape(n, b * k, -1)

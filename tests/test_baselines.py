@@ -140,7 +140,9 @@ def test_discrete_bc_imitates_each_agents_own_actions():
     cells = torch.tensor([[0, 0], [3, 1], [5, 3], [2, 2]])
     chosen = {"agent_0": torch.tensor([2, 2, 0, 1]), "agent_1": torch.tensor([0, 1, 2, 2])}  # a function of the cell
     obs = {a: cells for a in agents}
-    batch = TorchBatch(obs, chosen, torch.zeros(4), obs, torch.ones(4), torch.zeros(4, dtype=torch.bool), cells, cells, chosen, torch.ones(4))
+    batch = TorchBatch(
+        obs, chosen, torch.zeros(4), obs, torch.ones(4), torch.zeros(4, dtype=torch.bool), cells, cells, chosen, torch.ones(4)
+    )
     for _ in range(150):
         metrics = learner.update(batch)
     assert float(metrics["bc_loss"]) < 0.1
