@@ -5,6 +5,7 @@ observation sizes 8, 9, 8: padding and terminations are exercised).
 """
 
 import copy
+import json
 import math
 
 import numpy as np
@@ -14,7 +15,7 @@ from gymnasium import spaces
 from test_learners_continuous import HOPPER, rollout_dataset
 
 import learners
-from learners import LearnerSpec
+from learners import LearnerSpec, TrainConfig
 from learners.bc import BCContinuous, BCDiscrete
 from learners.cfcql import CFCQL, counterfactual_actions
 from learners.common.encoding import BoxActions
@@ -223,3 +224,13 @@ def test_cfcql_replaces_one_agent_at_a_time():
     gaps = conservative_gap(q(dataset.transpose(0, 1))[0].expand(2), values)
     assert gaps[0].item() == pytest.approx(math.log(2))  # agent_0's samples look as good as the data
     assert gaps[1].item() < 0
+
+
+@pytest.mark.parametrize("name", list(SMALL))
+def test_trains_through_the_training_loop_with_evaluation(name, spec, hopper, tmp_path):
+    learner = learners.make(name, spec, seed=0, preset="cpu", **SMALL[name])
+    config = TrainConfig(steps=10, batch_size=32, eval_every=10, eval_episodes=1)
+    history = learners.train(learner, hopper, config, learner_name=name, out_dir=tmp_path, run_config={"preset": "cpu"})
+    assert history[-1]["step"] == 10 and np.isfinite(history[-1]["return_mean"])
+    record = json.loads((tmp_path / "config.json").read_text())["learner_config"]
+    assert record["resolved_device"] == "cpu" and record["hidden" if name == "bc" else "actor_hidden"] == [32, 32]
