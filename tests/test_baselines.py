@@ -20,7 +20,7 @@ from learners.bc import BCContinuous, BCDiscrete
 from learners.cfcql import CFCQL, counterfactual_actions
 from learners.common.encoding import BoxActions
 from learners.common.offline import cem_search, conservative_gap, cql_samples, expectile_loss, per_agent_mse
-from learners.experiments.sweep import LEARNERS, SweepConfig
+from learners.experiments.sweep import LEARNERS, SweepConfig, run_sweep
 from learners.iql import IQL, advantage_weights
 from learners.matd3bc import MATD3BC, td3bc_actor_loss
 from learners.omar import OMAR
@@ -234,3 +234,16 @@ def test_trains_through_the_training_loop_with_evaluation(name, spec, hopper, tm
     assert history[-1]["step"] == 10 and np.isfinite(history[-1]["return_mean"])
     record = json.loads((tmp_path / "config.json").read_text())["learner_config"]
     assert record["resolved_device"] == "cpu" and record["hidden" if name == "bc" else "actor_hidden"] == [32, 32]
+
+
+def test_the_sweep_runs_the_baselines_when_asked(minari_root, tmp_path):
+    from test_sweep import DATASET, write_tiny_dataset
+
+    write_tiny_dataset(minari_root)
+    names = tuple(SMALL)
+    config = SweepConfig(learners=names, datasets=(DATASET,), seeds=1, steps=2, eval_every=2, eval_episodes=1, ablations_on=None)
+    results = run_sweep(tmp_path / "sweep", config, progress=False)
+    assert len(results) == len(names) and all(np.isfinite(r["final_return"]) for r in results)
+    table = (tmp_path / "sweep" / "results.md").read_text()
+    for label in ("BC", "MA-TD3+BC", "IQL", "OMAR", "CFCQL"):
+        assert f"| {label} |" in table
