@@ -97,8 +97,8 @@ class OMARConfig:
     def __post_init__(self) -> None:
         if not 0.0 <= self.coe <= 1.0:
             raise ValueError(f"coe must be in [0, 1], got {self.coe}")
-        if self.cem_elites < 1 or self.cem_samples < self.cem_elites or self.cem_iterations < 1:
-            raise ValueError("need cem_iterations >= 1 and cem_samples >= cem_elites >= 1")
+        if self.cem_elites < 2 or self.cem_samples < self.cem_elites or self.cem_iterations < 1:
+            raise ValueError("need cem_iterations >= 1 and cem_samples >= cem_elites >= 2 (the elites' std needs two)")
         if self.cql_samples < 1 or self.cql_temperature <= 0 or self.cql_alpha < 0:
             raise ValueError("need cql_samples >= 1, cql_temperature > 0 and cql_alpha >= 0")
 
