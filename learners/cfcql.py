@@ -5,7 +5,7 @@ actors pi_i(o_i) with target copies; twin critics Q^k(s, a) on the global state
 s and the joint action a, with target copies.
   critic: y = r + gamma * (1 - done) * min_k Q'^k(s', a'),  a'_i = clip(pi'_i(o'_i) + N(0, 0.05^2), box)
       L_Q = sum_k E[(Q^k(s, a) - y)^2] + alpha * sum_k E[ sum_i lambda_i * CQL_i^k(s, a) ]
-      CQL_i^k = T log sum_j exp((Q^k(s, (a_-i, a_i^j)) - log p(a_i^j)) / T) - Q^k(s, a)     (the paper's Eq. 5-6)
+      CQL_i^k = T log sum_j exp((Q^k(s, (a_-i, a_i^j)) - log p(a_i^j)) / T) - Q^k(s, a)
       the counterfactual part: only agent i's action is replaced by the sampled a_i^j (uniform,
       pi_i(o_i) + noise, pi_i(o'_i) + noise, `cql_samples` each, noise 0.2), the others keep the
       dataset's a_-i, so the penalty grows with one agent's deviation, not with the joint one's.

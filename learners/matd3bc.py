@@ -7,7 +7,7 @@ o = (o_1, ..., o_N) and the joint action a = (a_1, ..., a_N), with target copies
 MA-TD3+BC baselines).
   target smoothing (TD3):  a'_i = clip(pi'_i(o'_i) + clip(eps, -c, c) * h_i, box),  eps ~ N(0, sigma^2), h_i the half-range
   critic:                  y = r + gamma * (1 - done) * min_k Q'^k(o', a'),  Q^k(o, a) <- y
-  actor, every d updates (TD3+BC's Eq. 3 with its lambda):
+  actor, every d updates (TD3+BC's objective with its lambda):
       lambda = alpha / mean_batch |Q^1(o, pi(o))|   (no gradient through lambda)
       loss   = -lambda * mean_batch Q^1(o, pi_1(o_1), ..., pi_N(o_N)) + sum_i mean ||pi_i(o_i) - a_i||^2
   targets: Polyak averaging with tau after each actor update.

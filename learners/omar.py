@@ -3,13 +3,13 @@
 Independent learners with CQL-regularized critics and a rectified actor. Per
 agent i: a deterministic actor pi_i(o_i) and twin critics Q^k_i(o_i, a_i), each
 with a target copy, all agents batched.
-  critic (TD3 without target smoothing, plus CQL(H), Eq. 2 of the paper):
+  critic (TD3 without target smoothing, plus CQL(H) of Kumar et al. 2020):
       y = r + gamma * (1 - done) * min_k Q'^k_i(o'_i, pi'_i(o'_i))
       L_Q = sum_k E[(Q^k_i(o_i, a_i) - y)^2]
             + alpha * sum_k E[ T log sum_j exp((Q^k_i(o_i, a_j) - log p(a_j)) / T) - Q^k_i(o_i, a_i) ]
       over a_j: `cql_samples` each of uniform actions, pi_i(o_i) + noise and pi_i(o'_i) + noise
       (noise ~ N(0, 0.2^2)), each value corrected by its sampling log-density.
-  actor rectification (Eq. 4-5): a zeroth-order (CEM) search on Q^1_i(o_i, .) from
+  actor rectification: a zeroth-order (CEM) search on Q^1_i(o_i, .) from
       N(mu, sigma^2): `iterations` rounds of `samples` draws, refit to the `elites`
       best (carried to the next round); a^_i = the better of the search's best and
       pi_i(o_i) under Q^1_i, without gradient.
@@ -18,18 +18,19 @@ with a target copy, all agents batched.
   loss, as the release), targets Polyak-averaged with tau.
 Acting: agent i takes pi_i(o_i); decentralized.
 
-Defaults (the "paper" preset): the release's multi-agent MuJoCo settings
-(the OMAR code as shipped with CFCQL's release, `main.py` for HalfCheetah):
-256-256 networks, Adam lr 3e-4, gamma 0.99, tau 0.005, batch 256 (the training
-loop's), CQL alpha 1.0 and temperature 1.0 with 10 samples of each kind and
-noise 0.2, CEM 2 iterations x 50 samples, 5 elites, mu 0, sigma 2.0; coe and
-alpha are set per dataset in the release (`RELEASE_PER_DATASET`, HalfCheetah):
-the defaults are its "medium" pair, coe 0.7 and alpha 1.0 (pass another pair
-with `--hyper`). "cpu" is the same.
-Deviations: the release clips the norm of each agent's twin critic together,
-here each head's (and each actor's) norm is clipped on its own (stacked
-parameters hold all agents); CEM's mean and std are in units of each agent's
-half-range around the box's center (the same numbers on MuJoCo's [-1, 1] boxes).
+Defaults (the "paper" preset): OMAR's release for multi-agent MuJoCo
+(ling-pan/OMAR, main.py and algorithms/maddpg.py): 256-256 networks, Adam lr
+3e-4, gamma 0.99, tau 0.005, batch 256 (the training loop's), CQL temperature
+1.0 with 10 samples of each kind and noise 0.2, CEM 2 iterations x 20 samples,
+5 elites, mu 0, sigma 2.0. The release sets coe and alpha per dataset kind
+(`RELEASE_PER_DATASET`, its HalfCheetah table): the defaults are its "medium"
+pair, coe 0.7 and alpha 1.0; pass another pair with `--hyper`. "cpu" is the same.
+Deviations: the release samples a separate batch for each agent, here all agents
+learn from the same rows (one batched update); the release clips the norm of
+each agent's twin critic together, here each head's (and each actor's) norm is
+clipped on its own (stacked parameters hold all agents); CEM's mean and std are
+in units of each agent's half-range around the box's center (the same numbers on
+MuJoCo's [-1, 1] boxes); the uniform samples' density is the box's.
 """
 
 from __future__ import annotations
@@ -59,12 +60,12 @@ from learners.common.precision import autocast
 from learners.interface import LearnerSpec
 from ma_offline_envs import TorchBatch
 
-# the release's (coe, cql_alpha) per HalfCheetah dataset kind (its env_config_map)
+# the release's (coe, cql_alpha) per HalfCheetah dataset kind (the env_config_map of its algorithms/maddpg.py)
 RELEASE_PER_DATASET: dict[str, dict[str, float]] = {
-    "random": {"coe": 1.0, "cql_alpha": 0.1},
-    "medium-replay": {"coe": 0.9, "cql_alpha": 0.4},
+    "random": {"coe": 1.0, "cql_alpha": 1.0},
+    "medium-replay": {"coe": 0.9, "cql_alpha": 5.0},
     "medium": {"coe": 0.7, "cql_alpha": 1.0},
-    "expert": {"coe": 0.5, "cql_alpha": 1.7},
+    "expert": {"coe": 0.5, "cql_alpha": 5.0},
 }
 
 
@@ -85,7 +86,7 @@ class OMARConfig:
     cql_noise: float = 0.2  # std of the noise on the policy's actions, in half-ranges
     coe: float = 0.7  # OMAR's tau: weight of the imitation of the rectified action against -Q
     cem_iterations: int = 2
-    cem_samples: int = 50
+    cem_samples: int = 20
     cem_elites: int = 5
     cem_mu: float = 0.0  # initial mean, in half-ranges from the box's center
     cem_sigma: float = 2.0  # initial std, in half-ranges

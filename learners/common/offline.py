@@ -119,7 +119,7 @@ class CountingLearner(TorchLearner):
 
 
 def conservative_gap(q_data: torch.Tensor, q_sampled: torch.Tensor, temperature: float = 1.0) -> torch.Tensor:
-    """CQL's regularizer per row: T * logsumexp_j(Q(o, a_j) / T) - Q(o, a_data) (Kumar et al. 2020, Eq. 4, CQL(H)).
+    """CQL's regularizer per row: T * logsumexp_j(Q(o, a_j) / T) - Q(o, a_data) (CQL(H), Kumar et al. 2020).
 
     `q_sampled` (..., samples) holds the sampled actions' values already corrected
     by their log-density (importance sampling, as CQL's release), `q_data` (...)
@@ -164,7 +164,7 @@ def cem_search(
     elites: int,
     generator: torch.Generator,
 ) -> tuple[torch.Tensor, torch.Tensor]:
-    """OMAR's zeroth-order search (Pan et al. 2022, Sec. 4.2): cross-entropy iterations on a diagonal Gaussian per agent and row.
+    """OMAR's zeroth-order search (Pan et al. 2022): cross-entropy iterations on a diagonal Gaussian per agent and row.
 
     Starts at N(center + mu * h, (sigma * h)^2) (h the half-range), draws `samples`
     actions clamped to the box, keeps the `elites` best under `q_fn` (together
