@@ -7,7 +7,6 @@ from importlib.metadata import entry_points
 from pathlib import Path
 from typing import Annotated, Optional
 
-import numpy as np
 import typer
 from rich.console import Console
 from rich.markup import escape
@@ -181,33 +180,40 @@ def check_env(
 def render(
     dataset_id: Annotated[str, typer.Argument(help="Dataset whose episode to render.")],
     episode: Annotated[Optional[int], typer.Option(help="Episode index (default: chosen by --pick).")] = None,  # noqa: UP045
-    pick: Annotated[str, typer.Option(help="Without --episode: 'best' (highest return, then longest) or 'longest'.")] = "best",
-    out: Annotated[Path, typer.Option(help="Output file: .png (filmstrip) or .gif (animation).")] = Path("episode.png"),
+    pick: Annotated[
+        str,
+        typer.Option(
+            help="Without --episode: 'auto' (a successful episode if any, else the longest), 'best' (highest return), "
+            "'longest' or 'success'."
+        ),
+    ] = "auto",
+    out: Annotated[Path, typer.Option(help="Output file: .mp4 (H.264), .gif (animation) or .png (filmstrip).")] = Path("episode.png"),
+    fps: Annotated[Optional[float], typer.Option(help="Frames per second of a video (default: the environment's render_fps).")] = None,  # noqa: UP045
+    every: Annotated[int, typer.Option(help="Keep every K-th frame (a video then plays K times faster).")] = 1,
+    max_steps: Annotated[Optional[int], typer.Option(help="Replay at most this many steps.")] = None,  # noqa: UP045
+    camera: Annotated[
+        Optional[str],  # noqa: UP045
+        typer.Option(help="MuJoCo: a camera of the model (default: 'track', which follows the robot, where it exists)."),
+    ] = None,
+    width: Annotated[Optional[int], typer.Option(help="MuJoCo: frame width (default 320).")] = None,  # noqa: UP045
+    height: Annotated[Optional[int], typer.Option(help="MuJoCo: frame height (default 240).")] = None,  # noqa: UP045
+    shadows: Annotated[bool, typer.Option(help="MuJoCo: draw shadows (about 10x slower in software OpenGL).")] = False,
+    label: Annotated[bool, typer.Option(help="Write each agent's behavior into the frames of a multi-agent episode.")] = True,
     seed: SeedOption = None,
     root: RootOption = None,
 ) -> None:
-    """Replay a dataset episode in its environment and save the pictures."""
-    from ma_offline_envs.replay import replay_episode, save_filmstrip, save_gif
+    """Replay a dataset episode in its environment and save a video or a filmstrip (frames are streamed, not kept)."""
+    from ma_offline_envs.replay import ReplayView, pick_episode, render_episode
 
+    view = ReplayView(every=every, max_steps=max_steps, camera=camera, width=width, height=height, shadows=shadows, label=label)
     dataset = ma_offline_envs.load_dataset(dataset_id, seed=seed, root=root)
-    index = _pick_episode(dataset, pick) if episode is None else episode
+    index = pick_episode(dataset, pick) if episode is None else episode
     try:
         chosen = dataset.episode(index)
     except IndexError as err:
         fail(str(err))
-    frames = replay_episode(dataset, chosen)
-    saver = save_gif if out.suffix.lower() == ".gif" else save_filmstrip
-    saver(frames, out)
-    console.print(f"episode {index} (return {chosen.episode_return:.1f}, {len(chosen)} steps) -> {out}")
-
-
-def _pick_episode(dataset: ma_offline_envs.MultiAgentDataset, pick: str) -> int:
-    returns, lengths = dataset.episode_returns, dataset.episode_lengths
-    if pick == "best":
-        return int(np.lexsort((lengths, returns))[-1])
-    if pick == "longest":
-        return int(np.lexsort((returns, lengths))[-1])
-    raise ValueError(f"--pick must be 'best' or 'longest', got {pick!r}")
+    path, frames = render_episode(dataset, chosen, out, view, fps=fps)
+    console.print(f"episode {index} (return {chosen.episode_return:.1f}, {len(chosen)} steps) -> {path} ({frames} frames)")
 
 
 COMMANDS_GROUP = "ma_offline_envs.commands"
