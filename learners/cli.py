@@ -1,4 +1,4 @@
-"""The learner commands of `ma-offline`: learners, train, compare-gridworld, demo."""
+"""The learner commands of `ma-offline`: learners, train, evaluate, compare-gridworld, sweep, demo."""
 
 from __future__ import annotations
 
@@ -102,6 +102,49 @@ def register_commands(app: typer.Typer) -> None:
         if not math.isnan(last["success_rate"]):  # tasks without a goal (MuJoCo locomotion) report none
             summary += f", success {last['success_rate']:.2f}"
         console.print(f"step {last['step']}: {summary}; logs in {out}")
+
+    @app.command()
+    def evaluate(
+        run_dir: Annotated[Path, typer.Argument(help="Run folder (config.json + checkpoint.pt) of ma-offline train or sweep.")],
+        episodes: Annotated[int, typer.Option(help="Episodes, reset with seeds --seed, --seed + 1, ...")] = 10,
+        seed: Annotated[int, typer.Option(help="Seed of the first episode.")] = 0,
+        video: Annotated[Optional[Path], typer.Option(help="Write the first episode as a video: .mp4 (H.264) or .gif.")] = None,  # noqa: UP045
+        fps: Annotated[Optional[float], typer.Option(help="Video frames per second (default: the environment's render_fps).")] = None,  # noqa: UP045
+        every: Annotated[int, typer.Option(help="Video: keep every K-th frame.")] = 1,
+        camera: Annotated[
+            Optional[str],  # noqa: UP045
+            typer.Option(help="MuJoCo video: a camera of the model (default: 'track', which follows the robot)."),
+        ] = None,
+        width: Annotated[Optional[int], typer.Option(help="MuJoCo video: frame width (default 320).")] = None,  # noqa: UP045
+        height: Annotated[Optional[int], typer.Option(help="MuJoCo video: frame height (default 240).")] = None,  # noqa: UP045
+        device: Annotated[Optional[str], typer.Option(help="Where the learner acts, e.g. cpu (default: as recorded).")] = None,  # noqa: UP045
+        root: Annotated[
+            Optional[Path],  # noqa: UP045
+            typer.Option(help="Minari datasets folder (default: $MINARI_DATASETS_PATH or ~/.minari/datasets)."),
+        ] = None,
+    ) -> None:
+        """Load a run's learner and evaluate it in its environment over fixed seeds; optionally film the first episode."""
+        import torch
+
+        import learners
+
+        torch.set_num_threads(1)
+        run = learners.read_run(run_dir, device=device, root=root, progress=True)
+        options = {"fps": fps, "every": every, "camera": camera, "width": width, "height": height}
+        options = {k: v for k, v in options.items() if v is not None}
+        options["label"] = f"{run.learner_name}, step {run.step}"
+        result = learners.evaluate(run.learner, run.env_id, episodes=episodes, seed=seed, record=video, record_options=options)
+        summary = f"{run.learner_name} at step {run.step} on {run.env_id}: "
+        summary += f"return {result.mean:.2f} +- {result.std:.2f} over {episodes} episodes"
+        try:
+            summary += f" (normalized {float(run.dataset.normalized_score(result.mean)):.1f})"
+        except ValueError:  # no reference scores
+            pass
+        if not math.isnan(result.success_rate):
+            summary += f", success {result.success_rate:.2f}"
+        console.print(summary)
+        if video is not None:
+            console.print(f"video of episode seed {seed}: {video}")
 
     @app.command("compare-gridworld")
     def compare_gridworld(

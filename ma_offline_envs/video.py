@@ -5,9 +5,9 @@
             video.write(frame)
 
 Nothing keeps the frames: memory does not grow with the episode's length.
-MP4 is H.264 (yuv420p, plays everywhere) and GIF is encoded by the ffmpeg that
-the `imageio-ffmpeg` wheel ships (no system ffmpeg needed); a GIF gets one
-palette per frame, so it streams too.
+MP4 is H.264 (yuv420p, plays everywhere), encoded by the ffmpeg that the
+`imageio-ffmpeg` wheel ships (no system ffmpeg needed); a GIF is written by
+Pillow frame by frame, each frame with its own palette, so it streams too.
 
 MuJoCo frames come from `MujocoFrames`, an offscreen renderer on the
 environment's own model and data with a chosen camera (the robot's tracking
@@ -214,7 +214,7 @@ def label_frame(frame: np.ndarray, text: str) -> np.ndarray:
 
 
 def behavior_label(behavior: dict[str, str]) -> str | None:
-    """"agent_0: medium, agent_1: expert" where a multi-agent episode's agents behaved differently; else None."""
+    """ "agent_0: medium, agent_1: expert" where a multi-agent episode's agents behaved differently; else None."""
     if len(set(behavior.values())) < 2:
         return None
     return ", ".join(f"{agent}: {label}" for agent, label in behavior.items())
@@ -253,14 +253,20 @@ class VideoWriter:
 
         self.path.parent.mkdir(parents=True, exist_ok=True)
         if self.path.suffix.lower() == ".gif":
-            # One palette per frame (stats_mode=single, new=1): nothing waits for the whole video.
-            options = ["-vf", "split[a][b];[a]palettegen=stats_mode=single[p];[b][p]paletteuse=new=1", "-loop", "0"]
-            kwargs = {"codec": "gif", "pix_fmt_out": "pal8", "quality": None}
-        else:
-            options = ["-vf", "pad=ceil(iw/2)*2:ceil(ih/2)*2", "-crf", str(self.quality), "-preset", "veryfast", "-movflags", "+faststart"]
-            kwargs = {"codec": "libx264", "pix_fmt_out": "yuv420p", "quality": None}
+            self._encoder = _GifStream(self.path, self.fps)
+            self._size = (width, height)
+            return
+        options = ["-vf", "pad=ceil(iw/2)*2:ceil(ih/2)*2", "-crf", str(self.quality), "-preset", "veryfast", "-movflags", "+faststart"]
         self._encoder = imageio_ffmpeg.write_frames(
-            str(self.path), (width, height), fps=self.fps, macro_block_size=1, output_params=options, ffmpeg_log_level="error", **kwargs
+            str(self.path),
+            (width, height),
+            fps=self.fps,
+            codec="libx264",
+            pix_fmt_out="yuv420p",
+            quality=None,
+            macro_block_size=1,
+            output_params=options,
+            ffmpeg_log_level="error",
         )
         self._encoder.send(None)  # starts ffmpeg
         self._size = (width, height)
@@ -284,6 +290,30 @@ class VideoWriter:
             self._encoder = None
         if self.frames == 0 and not failed:
             raise ValueError(f"no frames were written to {self.path}")
+
+
+class _GifStream:
+    """An animated GIF written frame by frame, each with its own palette (Pillow's GIF encoder keeps every frame)."""
+
+    def __init__(self, path: Path, fps: float) -> None:
+        self._file = open(path, "wb")  # noqa: SIM115 - closed by close()
+        self._duration = max(20, round(1000 / fps))  # ms; browsers play delays under 20 ms slowly
+        self._started = False
+
+    def send(self, frame: np.ndarray) -> None:
+        from PIL import GifImagePlugin, Image
+
+        image = Image.fromarray(frame).quantize(256, method=Image.Quantize.FASTOCTREE)
+        if not self._started:
+            header, _ = GifImagePlugin.getheader(image, None, {"loop": 0, "duration": self._duration})
+            self._file.write(b"".join(header))
+            self._started = True
+        self._file.write(b"".join(GifImagePlugin.getdata(image, (0, 0), duration=self._duration, disposal=1, include_color_table=True)))
+
+    def close(self) -> None:
+        if self._started:
+            self._file.write(b";")  # the trailer
+        self._file.close()
 
 
 def write_video(frames: Iterable[np.ndarray], path: str | os.PathLike, fps: float) -> int:

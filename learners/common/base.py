@@ -83,4 +83,21 @@ class TorchLearner:
         save_checkpoint(path, self.name, self.state_dict())
 
     def load(self, path: str | os.PathLike) -> None:
-        self.load_state_dict(load_checkpoint(path, self.name))
+        """Weights written by `save`; a training run's checkpoint.pt is an error that says to use `learners.load_run`."""
+        from learners.common.runs import is_run_checkpoint
+
+        try:
+            state = load_checkpoint(path, self.name)
+        except CheckpointError:
+            if is_run_checkpoint(path):
+                raise CheckpointError(_RUN_CHECKPOINT.format(path=path, folder=os.path.dirname(os.fspath(path)) or ".")) from None
+            raise
+        if {"learner", "step", "run"} <= set(state) and "config" not in state:
+            raise CheckpointError(_RUN_CHECKPOINT.format(path=path, folder=os.path.dirname(os.fspath(path)) or "."))
+        self.load_state_dict(state)
+
+
+_RUN_CHECKPOINT = (
+    "{path} is a training run's checkpoint (weights, optimizers, sampler and history), not a file of learner.save(); "
+    "load the run with learners.load_run({folder!r})"
+)
