@@ -104,3 +104,16 @@ def test_evaluate_records_a_mujoco_episode_with_the_tracking_camera(tmp_path):
     assert frames == 4 and meta["size"] == (48, 32)  # steps 0, 2, 4, 6
     with pytest.raises(ValueError, match="record_options"):
         learners.evaluate(Still(), "ma_offline_envs/HalfCheetah-2x3-v0", episodes=1, record=path, record_options={"zoom": 2})
+
+
+def test_one_video_per_learner_for_a_study(run_dir, tmp_path):
+    from learners.experiments.runs import Run
+    from learners.experiments.videos import write_run_videos
+
+    train = learners.TrainConfig(steps=6)
+    runs = [
+        Run("random-100", "CAST-BCQ", "cast-bcq", {}, "cliffnav/random-v0", None, 0, str(run_dir), train),
+        Run("random-100", "CAST-BCQ", "cast-bcq", {}, "cliffnav/random-v0", None, 1, str(tmp_path / "never-ran"), train),
+    ]
+    assert write_run_videos(runs, tmp_path / "study", suffix=".gif") == [tmp_path / "study" / "video-random-100-cast-bcq.gif"]
+    assert decoded_frames(tmp_path / "study" / "video-random-100-cast-bcq.gif")[1] > 1
