@@ -189,7 +189,7 @@ def render(
     ] = "auto",
     out: Annotated[Path, typer.Option(help="Output file: .mp4 (H.264), .gif (animation) or .png (filmstrip).")] = Path("episode.png"),
     fps: Annotated[Optional[float], typer.Option(help="Frames per second of a video (default: the environment's render_fps).")] = None,  # noqa: UP045
-    every: Annotated[int, typer.Option(help="Keep every K-th frame (a video then plays K times faster).")] = 1,
+    every: Annotated[int, typer.Option(help="Keep every K-th frame (videos play K times faster; a .png keeps 48 at most).")] = 1,
     max_steps: Annotated[Optional[int], typer.Option(help="Replay at most this many steps.")] = None,  # noqa: UP045
     camera: Annotated[
         Optional[str],  # noqa: UP045

@@ -7,10 +7,10 @@ it. Memory does not grow with the episode's length.
 
 from __future__ import annotations
 
+import dataclasses
 import itertools
 import os
 from collections.abc import Iterator
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -22,6 +22,7 @@ from ma_offline_envs.data.dataset import Episode, MultiAgentDataset
 from ma_offline_envs.video import VIDEO_SUFFIXES, VideoWriter, behavior_label, frame_source, label_frame, render_fps
 
 PICKS = ("auto", "best", "longest", "success")
+FILMSTRIP_FRAMES = 48  # a longer episode is sampled for a .png filmstrip
 
 
 def pick_episode(dataset: MultiAgentDataset, pick: str = "auto") -> int:
@@ -56,7 +57,7 @@ def _make_env(dataset: MultiAgentDataset) -> Any:
     return pettingzoo.make("parallel", dataset.pettingzoo_env_id, render_mode="rgb_array")
 
 
-@dataclass
+@dataclasses.dataclass
 class ReplayView:
     """How to look at a replay: every `every`-th step from the start, at most `max_steps` steps, camera and size (MuJoCo)."""
 
@@ -116,17 +117,20 @@ def render_episode(
     dataset: MultiAgentDataset, episode: Episode, out: str | os.PathLike, view: ReplayView | None = None, fps: float | None = None
 ) -> tuple[Path, int]:
     """Stream `episode`'s replay into `out`: .mp4 or .gif (at `fps`, default the environment's render_fps) or .png
-    (a filmstrip); returns the path and the number of frames."""
+    (a filmstrip, of at most `FILMSTRIP_FRAMES` frames evenly spaced unless `view.every` is more than 1); returns the
+    path and the number of frames."""
     view = view or ReplayView()
     out = Path(out)
     suffix = out.suffix.lower()
     if suffix not in (*VIDEO_SUFFIXES, ".png"):
         raise ValueError(f"--out must end in .mp4, .gif or .png (a filmstrip), got {out.name!r}")
+    steps = len(episode) if view.max_steps is None else min(len(episode), view.max_steps)
+    if suffix == ".png" and view.every == 1 and steps + 1 > FILMSTRIP_FRAMES:  # a 1000-frame filmstrip is a 200 MB picture
+        view = dataclasses.replace(view, every=-(-steps // (FILMSTRIP_FRAMES - 1)))
     env = _make_env(dataset)
     try:
         frames = replay_frames(dataset, episode, view, env=env)
         if suffix == ".png":
-            steps = len(episode) if view.max_steps is None else min(len(episode), view.max_steps)
             return save_filmstrip(frames, out, count=1 + steps // view.every), 1 + steps // view.every
         with VideoWriter(out, fps or render_fps(env)) as video:
             for frame in frames:
