@@ -117,3 +117,8 @@ def test_one_video_per_learner_for_a_study(run_dir, tmp_path):
     ]
     assert write_run_videos(runs, tmp_path / "study", suffix=".gif") == [tmp_path / "study" / "video-random-100-cast-bcq.gif"]
     assert decoded_frames(tmp_path / "study" / "video-random-100-cast-bcq.gif")[1] > 1
+
+
+def test_evaluate_has_help():
+    result = runner.invoke(app, ["evaluate", "--help"])
+    assert result.exit_code == 0 and "--video" in result.output and "RUN_DIR" in result.output
