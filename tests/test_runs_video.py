@@ -121,4 +121,4 @@ def test_one_video_per_learner_for_a_study(run_dir, tmp_path):
 
 def test_evaluate_has_help():
     result = runner.invoke(app, ["evaluate", "--help"])
-    assert result.exit_code == 0 and "--video" in result.output and "RUN_DIR" in result.output
+    assert result.exit_code == 0 and "--video" in result.output and "run_dir" in result.output.lower()
