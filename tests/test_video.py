@@ -139,3 +139,49 @@ def test_replay_view_checks_its_numbers():
         ReplayView(every=0)
     with pytest.raises(ValueError, match="max_steps"):
         ReplayView(max_steps=0)
+
+
+def write_tiny_mujoco_dataset(root):
+    from gymnasium import spaces
+
+    from ma_offline_envs.data import storage
+    from ma_offline_envs.data.collect import rollout
+
+    env = pettingzoo.make("parallel", "ma_offline_envs/HalfCheetah-2x3-v0", max_cycles=20)
+    agents = list(env.possible_agents)
+
+    def policy(_obs, rng):
+        return {a: rng.uniform(-1, 1, env.action_space(a).shape).astype(np.float32) for a in agents}
+
+    episodes = [rollout(env, policy, seed, {"agent_0": "medium", "agent_1": "expert"}, seed) for seed in range(2)]
+    storage.write_dataset(
+        "test/cheetah-v0",
+        episodes,
+        env_id="ma_offline_envs/HalfCheetah-2x3-Joint-v0",
+        pettingzoo_env_id="ma_offline_envs/HalfCheetah-2x3-v0",
+        algorithm_name="uniform-random",
+        description="test data",
+        ref_min_score=0.0,
+        ref_max_score=100.0,
+        state_space=spaces.Box(-np.inf, np.inf, env.state_space.shape),
+        default_actions={a: np.zeros(env.action_space(a).shape).tolist() for a in agents},
+        recipe={"id": "test/cheetah-v0"},
+        root=root,
+    )
+
+
+def test_mujoco_episode_renders_with_behavior_labels(minari_root, tmp_path):
+    write_tiny_mujoco_dataset(minari_root)
+    out = tmp_path / "cheetah.mp4"
+    result = runner.invoke(app, ["render", "test/cheetah-v0", "--out", str(out), "--every", "5", "--width", "64", "--height", "48"])
+    assert result.exit_code == 0, result.output
+    meta, count = frame_count(out)
+    assert count == 5 and meta["size"] == (64, 48) and meta["fps"] == pytest.approx(20)  # steps 0, 5, ..., 20; HalfCheetah's fps
+
+    dataset = ma_offline_envs.load_dataset("test/cheetah-v0")
+    episode = dataset.episode(0)
+    view = dict(max_steps=3, width=96, height=72)
+    labelled = list(replay_frames(dataset, episode, ReplayView(**view)))
+    plain = list(replay_frames(dataset, episode, ReplayView(**view, label=False)))
+    assert len(labelled) == 4
+    assert not np.array_equal(labelled[-1][:6], plain[-1][:6]) and np.array_equal(labelled[-1][-30:], plain[-1][-30:])
