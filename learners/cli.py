@@ -137,7 +137,7 @@ def register_commands(app: typer.Typer) -> None:
         summary = f"{run.learner_name} at step {run.step} on {run.env_id}: "
         summary += f"return {result.mean:.2f} +- {result.std:.2f} over {episodes} episodes"
         try:
-            summary += f" (normalized {float(run.dataset.normalized_score(result.mean)):.1f})"
+            summary += f" (normalized {run.normalized_score(result.mean):.1f})"
         except ValueError:  # no reference scores
             pass
         if not math.isnan(result.success_rate):

@@ -41,7 +41,42 @@ class LoadedRun:
     target_steps: int
     config: dict[str, Any]  # config.json
     history: list[dict[str, Any]]
-    dataset: Any  # the MultiAgentDataset (its spaces made the learner; reference scores normalize returns)
+    dataset_metadata: dict[str, Any]  # the dataset's Minari metadata (reference scores, behavior, recipe)
+
+    def normalized_score(self, returns: float) -> float:
+        """100 * (R - random) / (expert - random) with the dataset's references; ValueError where it has none."""
+        lo, hi = self.dataset_metadata.get("ref_min_score"), self.dataset_metadata.get("ref_max_score")
+        if lo is None or hi is None:
+            raise ValueError(f"{self.dataset_id} has no reference scores")
+        return 100.0 * (float(returns) - lo) / (hi - lo)
+
+
+def _dataset_spec(dataset_id: str, root: str | os.PathLike | None, progress: bool) -> tuple[Any, dict[str, Any]]:
+    """The learner spec and metadata of a dataset, from its checked metadata and spaces alone when it is on disk
+    (a 1M-transition dataset's arrays take a gigabyte); a missing known dataset is built first."""
+    import minari
+    import numpy as np
+
+    import ma_offline_envs
+    from learners.interface import LearnerSpec
+    from ma_offline_envs.data import storage
+
+    if not storage.is_local(dataset_id, root):
+        dataset = ma_offline_envs.load_dataset(dataset_id, root=root, progress=progress)
+        return LearnerSpec.from_dataset(dataset), dict(dataset.metadata)
+    metadata = storage.check_dataset(dataset_id, root)  # format, manifest and sha256, as a load would
+    ours = metadata[storage.METADATA_KEY]
+    spaces = minari.MinariDataset(storage.dataset_dir(dataset_id, root) / "data")
+    agents = list(ours["agents"])
+    actions = spaces.action_space
+    spec = LearnerSpec(
+        agents=agents,
+        observation_spaces={a: spaces.observation_space[a] for a in agents},
+        action_spaces={a: actions[a] for a in agents},
+        state_space=storage.deserialize_space(ours["state_space"]),
+        default_actions={a: np.asarray(ours["default_actions"][a], dtype=actions[a].dtype) for a in agents},
+    )
+    return spec, metadata
 
 
 def _read_config(folder: Path) -> dict[str, Any]:
@@ -80,11 +115,11 @@ def read_run(run_dir: str | os.PathLike, *, device: str | None = None, root: str
     """The run in `run_dir` with its learner ready to act; `RunFolderError` for a missing or foreign folder.
 
     `device` overrides the recorded one (a run trained on CUDA loads on a CPU
-    with "cpu"); `root` is the Minari datasets folder; the run's dataset is
-    loaded (and built first if it is not on disk) for its spaces.
+    with "cpu"); `root` is the Minari datasets folder. The learner is made from
+    the run's dataset's spaces: its metadata is read and checked (sha256), its
+    arrays are not loaded; a known dataset that is not on disk is built first.
     """
     import learners
-    import ma_offline_envs
 
     folder = Path(run_dir)
     config = _read_config(folder)
@@ -95,25 +130,28 @@ def read_run(run_dir: str | os.PathLike, *, device: str | None = None, root: str
         raise RunFolderError(f"{folder / CHECKPOINT} is a learner's weights file, not a run checkpoint; load it with learner.load()")
     if state["run"] != identity:
         raise RunFolderError(f"{folder}: {CONFIG} and {CHECKPOINT} are of different runs (a folder edited by hand?)")
-    dataset = ma_offline_envs.load_dataset(identity["dataset"], root=root, progress=progress)
+    spec, metadata = _dataset_spec(identity["dataset"], root, progress)
+    env_id = metadata.get("ma_offline_envs", {}).get("pettingzoo_env_id")
+    if not env_id:
+        raise RunFolderError(f"{identity['dataset']} does not record its PettingZoo environment: nowhere to run the learner")
     arguments = _hyperparameters(config)
     if device is not None:
         arguments["device"] = device
     try:
-        learner = learners.make(name, learners.LearnerSpec.from_dataset(dataset), seed=int(identity["seed"]), **arguments)
+        learner = learners.make(name, spec, seed=int(identity["seed"]), **arguments)
     except KeyError as err:
         raise RunFolderError(f"{folder} is a run of the learner {name!r}, which is not installed here ({err})") from None
     learner.load_state_dict(state["learner"])
     return LoadedRun(
         learner=learner,
         learner_name=name,
-        dataset_id=dataset.dataset_id,
-        env_id=dataset.pettingzoo_env_id,
+        dataset_id=identity["dataset"],
+        env_id=str(env_id),
         step=int(state["step"]),
         target_steps=int(state.get("target_steps", state["step"])),
         config=config,
         history=list(state.get("history", [])),
-        dataset=dataset,
+        dataset_metadata=metadata,
     )
 
 
