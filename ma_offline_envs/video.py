@@ -12,8 +12,9 @@ Pillow frame by frame, each frame with its own palette, so it streams too.
 MuJoCo frames come from `MujocoFrames`, an offscreen renderer on the
 environment's own model and data with a chosen camera (the robot's tracking
 camera ``"track"`` by default where the model has one, else a free camera that
-follows the root body) and no shadows by default: software OpenGL (Mesa's
-llvmpipe on a machine without a GPU) renders 10x faster without them. On a
+follows the root body), no shadows by default (software OpenGL, Mesa's
+llvmpipe on a machine without a GPU, renders 10x faster without them), and the
+floor drawn without end (Gymnasium's ends 40 m from the start). On a
 machine with no display the OpenGL backend is EGL if it works, else OSMesa
 (`headless_gl_backend`); `MUJOCO_GL` set by the user wins.
 """
@@ -148,13 +149,22 @@ class MujocoFrames:
         self._option, self._perturb = mujoco.MjvOption(), mujoco.MjvPerturb()
         self._viewport = mujoco.MjrRect(0, 0, self.width, self.height)
         self._pixels = np.empty((self.height, self.width, 3), dtype=np.uint8)
+        # Gymnasium's floors end 40 m from the start, and a running robot leaves them within a minute. A plane's size is
+        # for drawing only (it collides everywhere) and a zero half-size draws it endlessly: the scene gets that, the
+        # model keeps its own.
+        self._floors = np.flatnonzero((model.geom_type == mujoco.mjtGeom.mjGEOM_PLANE) & (model.geom_size[:, 0] > 0))
 
     def __call__(self) -> np.ndarray:
         """The current frame, (height, width, 3) uint8, a new array."""
         import mujoco
 
         self._gl.make_current()
-        mujoco.mjv_updateScene(self.model, self.data, self._option, self._perturb, self.camera, mujoco.mjtCatBit.mjCAT_ALL, self._scene)
+        sizes = self.model.geom_size[self._floors, 0].copy()
+        self.model.geom_size[self._floors, 0] = 0
+        try:
+            mujoco.mjv_updateScene(self.model, self.data, self._option, self._perturb, self.camera, mujoco.mjtCatBit.mjCAT_ALL, self._scene)
+        finally:
+            self.model.geom_size[self._floors, 0] = sizes
         mujoco.mjr_render(self._viewport, self._scene, self._context)
         mujoco.mjr_readPixels(self._pixels, None, self._viewport, self._context)
         return self._pixels[::-1].copy()
