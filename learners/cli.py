@@ -215,6 +215,9 @@ def register_commands(app: typer.Typer) -> None:
         ] = None,
         cpus_per_run: Annotated[float, typer.Option(help="Ray: CPUs one run reserves.")] = 1.0,
         gpus_per_run: Annotated[float, typer.Option(help="Ray: GPUs one run reserves.")] = 0.0,
+        videos: Annotated[
+            bool, typer.Option(help="Also film each learner's first seed on each dataset (video-*.mp4 beside the curves).")
+        ] = False,
     ) -> None:
         """The paper's Table 2: learners x datasets x seeds, curves, raw and normalized tables; resumable."""
         from learners.experiments.runs import RunsFailed
@@ -241,7 +244,7 @@ def register_commands(app: typer.Typer) -> None:
             console.print(f"[bold red]error:[/] {err}")
             raise typer.Exit(1) from None
         try:
-            results = run_sweep(out, config)
+            results = run_sweep(out, config, videos=videos)
         except RunsFailed as err:
             console.print(f"[bold red]error:[/] {escape(str(err))}; the finished runs' tables are in {out}", soft_wrap=True)
             raise typer.Exit(1) from None

@@ -63,3 +63,11 @@ def test_sweep_writes_tables_curves_and_resumes(minari_root, tmp_path):
     again = run_sweep(out, config, progress=False)  # finished runs are not redone
     assert checkpoint.stat().st_mtime_ns == stamp
     assert [r["final_return"] for r in again] == [r["final_return"] for r in results]
+
+
+def test_sweep_films_each_learner_once(minari_root, tmp_path):
+    write_tiny_dataset(minari_root)
+    config = SweepConfig(learners=("i-bcq",), datasets=(DATASET,), seeds=2, steps=2, eval_every=2, eval_episodes=1, ablations_on=None)
+    run_sweep(tmp_path, config, progress=False, videos=True)
+    (video,) = tmp_path.glob("video-*.mp4")
+    assert video.name == "video-test-hopper-3x1-tiny-v0-i-bcq.mp4" and video.stat().st_size > 1000

@@ -90,7 +90,8 @@ def planned_runs(out: Path, config: SweepConfig) -> list[Run]:
     return runs
 
 
-def run_sweep(out_dir: str | os.PathLike, config: SweepConfig, progress: bool = True) -> list[dict[str, Any]]:
+def run_sweep(out_dir: str | os.PathLike, config: SweepConfig, progress: bool = True, videos: bool = False) -> list[dict[str, Any]]:
+    """Train every planned run (skipping finished ones), writing the tables after each; `videos`: one MP4 per learner and dataset."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     command = shlex.join([Path(sys.argv[0]).name, *sys.argv[1:]])
@@ -101,6 +102,10 @@ def run_sweep(out_dir: str | os.PathLike, config: SweepConfig, progress: bool = 
     for result in execute_all(runs, config.workers, progress, title="sweep", backend=config.backend, ray_options=config.ray_options()):
         results.append(result)
         write_results(out, results, config, command)  # after every run: an interrupted sweep still leaves its tables
+    if videos:
+        from learners.experiments.videos import write_run_videos
+
+        write_run_videos(runs, out)
     return results
 
 

@@ -29,6 +29,8 @@ def write_run_videos(runs: list[Run], out: str | Path, *, suffix: str = ".mp4", 
         loaded = learners.read_run(run.out_dir, device="cpu")
         path = out / f"video-{slug(group)}-{slug(label)}{suffix}"
         options = {"every": every, "label": f"{label}, step {loaded.step}"}
-        learners.evaluate(loaded.learner, loaded.env_id, episodes=1, seed=seed, record=path, record_options=options)
+        learners.evaluate(
+            loaded.learner, loaded.env_id, episodes=1, seed=seed, env_kwargs=loaded.env_kwargs, record=path, record_options=options
+        )
         written.append(path)
     return written
