@@ -215,3 +215,16 @@ def test_cli_create(minari_root):
     assert load_dataset("mine/cli-v0").env_kwargs == {"width": 8, "max_cycles": 12}
     bad = runner.invoke(app, ["create", "ma_offline_envs/cliff_nav-v0", "--id", "../x-v0", "--episodes", "5"])
     assert bad.exit_code == 1 and "is not a dataset ID" in bad.output
+
+
+def test_cli_create_with_a_trained_run(minari_root, tmp_path):
+    run = tmp_path / "run"
+    trained = runner.invoke(
+        app, ["train", "i-bcq", "cliffnav/random-v0", "--steps", "4", "--eval-every", "2", "--eval-episodes", "1", "--out", str(run)]
+    )
+    assert trained.exit_code == 0, trained.output
+    result = runner.invoke(
+        app, ["create", "ma_offline_envs/cliff_nav-v0", "--id", "mine/from-run-v0", "--episodes", "3", "--policy", str(run)]
+    )
+    assert result.exit_code == 0, result.output
+    assert set(load_dataset("mine/from-run-v0").episode_behavior["agent_0"]) == {"IndependentBCQDiscrete"}
