@@ -1,14 +1,14 @@
 """The paper's motivating result (Fig. 1): CAST-BCQ vs centralized BCQ, I-BCQ and I-ICQ on the grid world.
 
-Trains every learner and ablation with 5 seeds on cliffnav/random-v0 (one
-dataset seed per run, seeds 0-4) and on cliffnav/random-1000-v0, evaluating
-every 200 updates, then writes learning curves (PNG), results.md and
-results.csv to examples/results/gridworld/ (per-run logs and checkpoints under
-its runs/ folder, which resumes an interrupted comparison).
+Trains every learner and ablation (and CAST-BCQ's partners / joint-support
+options) on cliffnav/random-v0 under dataset seeds 0-19, 5 training seeds on
+each dataset that holds a goal episode (the others cannot be learned from and
+count as failures), and on cliffnav/random-1000-v0 with 5 training seeds; it
+evaluates every 250 updates and writes learning curves (PNG), results.md and
+results.csv to examples/results/gridworld/ (per-run logs and checkpoints
+under its runs/ folder, which resumes an interrupted comparison).
 
-    python examples/gridworld_comparison.py [--steps 2000] [--seeds 5] [--workers 2]
-
-The same as `ma-offline compare-gridworld --out examples/results/gridworld`.
+    python examples/gridworld_comparison.py [--steps 2000] [--seeds 5] [--dataset-seeds 20] [--workers 1]
 """
 
 import argparse
@@ -19,12 +19,22 @@ from learners.cli import run_and_report
 if __name__ == "__main__":
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--out", type=Path, default=Path(__file__).parent / "results" / "gridworld")
-    parser.add_argument("--seeds", type=int, default=5)
+    parser.add_argument("--seeds", type=int, default=5, help="training seeds per dataset")
+    parser.add_argument("--dataset-seeds", type=int, default=20, help="random-100 dataset seeds 0..K-1")
     parser.add_argument("--steps", type=int, default=2000)
-    parser.add_argument("--eval-every", type=int, default=200)
-    parser.add_argument("--eval-episodes", type=int, default=5)
-    parser.add_argument("--workers", type=int, default=2)
+    parser.add_argument("--eval-every", type=int, default=250)
+    parser.add_argument("--eval-episodes", type=int, default=1, help="the grid world and the greedy policies are deterministic")
+    parser.add_argument("--workers", type=int, default=1)
+    parser.add_argument("--variants", nargs="*", default=None, help="a subset of learners.experiments.gridworld.VARIANTS")
     args = parser.parse_args()
+    extra = {"variants": tuple(args.variants)} if args.variants else {}
     run_and_report(
-        args.out, seeds=args.seeds, steps=args.steps, eval_every=args.eval_every, eval_episodes=args.eval_episodes, workers=args.workers
+        args.out,
+        seeds=args.seeds,
+        dataset_seeds=tuple(range(args.dataset_seeds)),
+        steps=args.steps,
+        eval_every=args.eval_every,
+        eval_episodes=args.eval_episodes,
+        workers=args.workers,
+        **extra,
     )

@@ -10,16 +10,33 @@ One update on a batch (o, a, r, o', done):
   Eq. 3  G_i <- cross-entropy on (o_i, a_i)
   Eq. 10 Q_lam(o, a) = lam * min_k Q(o, a; phi^k) + (1 - lam) * max_k Q(o, a; phi^k)
   Eq. 6  y = r + gamma * (1 - done) * max over candidates a' of Q_lam'(o', a'),
-         candidates: joint actions whose every part passes agent i's BCQ threshold on o'_i
+         candidates (Algorithm 1 line 5): joint actions whose every part passes
+         agent i's BCQ threshold on o'_i
   Eq. 8  Delta_i = 1/M sum_m [ Q_lam(o, (a_i, a^m_-i)) - Q_lam(o, (a^d_i, a^m_-i)) ],
-         a^m_-i: the others' dataset actions with a subteam drawn from the subsets
-         of the others masked to their default actions a^d
+         a_i the dataset action; a^m_-i the partners' actions with a subteam drawn
+         from the subsets of the others masked to their default actions a^d
   Eq. 9  Q~_i(o_i, a_i) <- Delta_i (no gradient through Delta_i)
 Execution: agent i takes argmax of Q~_i(o_i, .) over the actions passing its threshold.
 
-Ablations (flags): csaa=False regresses Q~_i to Q_lam(o, a) (w/o CSAA);
-subteams=False keeps only the empty subteam (w/o ST); clipped_double_q=False
-uses one joint Q with lam = 1 (w/o CD).
+Where the partners' actions in Eq. 8 come from (`partners`):
+  "policy" (default, the paper's reading): agent i best-responds to a set of
+    the other agents' policies (Section 3, Fig. 3; Algorithm 1 lines 9-11):
+    partner j acts with its current execution policy, the argmax of Q~_j(o_j, .)
+    over its BCQ candidates, and the subteam masks of lines 9-10 turn that one
+    policy profile into the set of M profiles averaged over in line 11.
+  "data": the dataset's actions a_-i (the behavior policies), masked the same
+    way; Eq. 8 then scores a_i against the uncoordinated behavior partners.
+`joint_support=True` departs from Algorithm 1 line 5: a joint behavior
+classifier G(a | o) on the joint observation (as centralized BCQ has) keeps the
+joint actions with G(a|o) / max G > threshold, and only those are Eq. 6's
+candidates; with partners="policy" the partners' actions are also taken from
+them: agent i's partners play the supported joint action containing a_i with
+the largest sum of their Q~_j (their own policies where none is supported).
+
+Ablations (flags, with either `partners`): csaa=False regresses Q~_i to
+Q_lam(o, a) (w/o CSAA; no partners are involved); subteams=False keeps only
+the empty subteam (w/o ST); clipped_double_q=False uses one joint Q with
+lam = 1 (w/o CD).
 """
 
 from __future__ import annotations
@@ -55,8 +72,14 @@ class CastBCQDiscreteConfig:
     subteams: bool = True  # False: w/o ST
     clipped_double_q: bool = True  # False: w/o CD
     advantage_weighting: bool = False  # the release's clip(exp(Delta_i), 0, 10) weights in Eq. 9
+    partners: str = "policy"  # Eq. 8's a_-i: "policy" (the partners' current policies, the paper) or "data" (dataset actions)
+    joint_support: bool = False  # True: Eq. 6 candidates (and partners) from a joint behavior classifier; not Algorithm 1 line 5
     max_joint_actions: int = 4096  # the joint Q enumerates joint actions; refuse larger spaces
     device: str = "cpu"  # "cpu", "cuda" or "auto"
+
+    def __post_init__(self) -> None:
+        if self.partners not in ("policy", "data"):
+            raise ValueError(f"partners must be 'policy' or 'data', got {self.partners!r}")
 
 
 class CastBCQDiscrete(TorchLearner):
@@ -86,20 +109,29 @@ class CastBCQDiscrete(TorchLearner):
         in_dim = self.encoder.joint_width + self.joint_action_codes.shape[1]
         self.q_joint = StackedMLP(heads, in_dim, hidden, 1, self.generator).to(self.device)
         self.q_joint_target = copy.deepcopy(self.q_joint)
+        # joint_support: G(a | o) over the joint actions, centralized BCQ's classifier
+        self.joint_bc = (
+            StackedMLP(1, self.encoder.joint_width, hidden, self.joint.size, self.generator).to(self.device) if cfg.joint_support else None
+        )
         params = [*self.bc.parameters(), *self.q_individual.parameters(), *self.q_joint.parameters()]
+        if self.joint_bc is not None:
+            params += [*self.joint_bc.parameters()]
         self.optimizer = torch.optim.Adam(params, lr=cfg.lr)
         self.default = torch.as_tensor(np.array([spec.default_actions[a] for a in self.agents]), device=self.device).long()
         self.own = torch.eye(n, dtype=torch.bool, device=self.device)  # own[i, j]: j is agent i itself
         self.enumerated_subteams = self._enumerate_subteams(n)
 
     def components(self) -> dict[str, Any]:
-        return {
+        parts = {
             "bc": self.bc,
             "q_individual": self.q_individual,
             "q_joint": self.q_joint,
             "q_joint_target": self.q_joint_target,
             "optimizer": self.optimizer,
         }
+        if self.joint_bc is not None:
+            parts["joint_bc"] = self.joint_bc
+        return parts
 
     # --- pieces of the update ------------------------------------------------
     def _bc_logits(self, stacked_obs: torch.Tensor) -> torch.Tensor:
@@ -107,6 +139,14 @@ class CastBCQDiscrete(TorchLearner):
 
     def _allowed(self, stacked_obs: torch.Tensor) -> torch.Tensor:
         return bcq_allowed(self._bc_logits(stacked_obs), self.config.threshold) & self.valid.unsqueeze(1)
+
+    def _joint_allowed(self, joint_obs: torch.Tensor) -> torch.Tensor:
+        """(batch, J): joint actions the joint classifier supports at o (joint_support=True)."""
+        return bcq_allowed(self.joint_bc(joint_obs.unsqueeze(0))[0], self.config.threshold)
+
+    def policy_actions(self, stacked_obs: torch.Tensor) -> torch.Tensor:
+        """(N, batch): every agent's current execution policy, argmax of Q~_i over its BCQ candidates."""
+        return masked_argmax(self.q_individual(stacked_obs), self._allowed(stacked_obs))
 
     def joint_values(self, network: StackedMLP, joint_obs: torch.Tensor) -> torch.Tensor:
         """Q(o, a) for every joint action a: (heads, batch, J), one batched forward pass."""
@@ -141,12 +181,37 @@ class CastBCQDiscrete(TorchLearner):
         coins = torch.rand(n, m, batch, n, generator=self.generator).to(self.device) < 0.5  # uniform over subsets
         return coins & ~self.own.view(n, 1, 1, n)
 
-    def counterfactual(self, q: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
-        """Eq. 8: Delta_i for every agent, (N, batch), from joint values q (batch, J) and actions (N, batch)."""
-        n, batch = actions.shape
+    def partner_teams(self, stacked_obs: torch.Tensor, actions: torch.Tensor, supported: torch.Tensor | None = None) -> torch.Tensor:
+        """(N, batch, N): the joint action agent i scores in Eq. 8 before masking, its own part its dataset action.
+
+        partners="data": the dataset's joint action for every i. partners="policy":
+        partner j's part is its current policy's action at o_j (`policy_actions`);
+        with `supported` (batch, J), agent i's partners play the supported joint
+        action containing a_i with the largest sum of their Q~_j, or their
+        policies where the support holds no joint action containing a_i.
+        """
+        n, b = actions.shape
+        data = actions.T.unsqueeze(0).expand(n, b, n)
+        if self.config.partners == "data":
+            return data
+        teams = self.policy_actions(stacked_obs).T.unsqueeze(0).expand(n, b, n).clone()
+        teams[self.own.unsqueeze(1).expand(n, b, n)] = actions.reshape(-1)  # teams[i, :, i] = a_i
+        if supported is None:
+            return teams
+        table = self.joint.table  # (J, N)
+        q_ind = self.q_individual(stacked_obs)  # (N, B, A)
+        at_joint = q_ind.gather(2, table.T.unsqueeze(1).expand(n, b, -1))  # (N, B, J): Q~_k at joint action j's part k
+        partners_value = at_joint.sum(dim=0, keepdim=True) - at_joint  # (N, B, J): sum over k != i
+        contains_own = table.T.unsqueeze(1) == actions.unsqueeze(-1)  # (N, B, J): joint action j has a_i
+        candidates = contains_own & supported.unsqueeze(0)
+        best = table[masked_argmax(partners_value, candidates)]  # (N, B, N)
+        return torch.where(candidates.any(dim=-1, keepdim=True), best, teams)
+
+    def counterfactual(self, q: torch.Tensor, teams: torch.Tensor) -> torch.Tensor:
+        """Eq. 8: Delta_i for every agent, (N, batch), from joint values q (batch, J) and `partner_teams` (N, batch, N)."""
+        n, batch, _ = teams.shape
         masks = self._subteam_masks(batch)  # (N, M, B, N)
-        team = actions.T.view(1, 1, batch, n)
-        masked = torch.where(masks, self.default.view(1, 1, 1, n), team)  # a^m, agent i's own part kept
+        masked = torch.where(masks, self.default.view(1, 1, 1, n), teams.unsqueeze(1))  # a^m, agent i's own part kept
         with_default = torch.where(self.own.view(n, 1, 1, n), self.default.view(1, 1, 1, n), masked)  # (a^d_i, a^m_-i)
         q_rows = q.view(1, 1, batch, -1).expand(n, masks.shape[1], batch, -1)
         own_value = q_rows.gather(3, self.joint.index(masked).unsqueeze(-1)).squeeze(-1)
@@ -162,12 +227,17 @@ class CastBCQDiscrete(TorchLearner):
         joint_action = self.joint.index(actions.T)  # (B,)
         n, b = actions.shape
 
-        # Eq. 3 (discrete): behavior cloning of every agent
+        # Eq. 3 (discrete): behavior cloning of every agent (and of the joint action, joint_support)
         bc_loss = F.cross_entropy(self._bc_logits(obs).reshape(n * b, -1), actions.reshape(-1))
+        if self.joint_bc is not None:
+            bc_loss = bc_loss + F.cross_entropy(self.joint_bc(joint_obs.unsqueeze(0))[0], joint_action)
 
         # Eq. 6 with Eq. 10: target over the candidate joint actions at o'
         with torch.no_grad():
-            candidates = self.joint.allowed(self._allowed(next_obs))  # (B, J)
+            if self.joint_bc is not None:
+                candidates = self._joint_allowed(joint_next_obs)  # (B, J)
+            else:
+                candidates = self.joint.allowed(self._allowed(next_obs))  # (B, J)
             next_value = masked_max(self.combined(self.joint_values(self.q_joint_target, joint_next_obs)), candidates)
             y = batch.rewards + cfg.gamma * batch.not_done * next_value
         q_all = self.joint_values(self.q_joint, joint_obs)  # (heads, B, J)
@@ -178,7 +248,8 @@ class CastBCQDiscrete(TorchLearner):
         with torch.no_grad():
             q_now = self.combined(q_all)
             if cfg.csaa:
-                target = self.counterfactual(q_now, actions)
+                supported = self._joint_allowed(joint_obs) if self.joint_bc is not None else None
+                target = self.counterfactual(q_now, self.partner_teams(obs, actions, supported))
             else:
                 target = q_now.gather(1, joint_action.unsqueeze(1)).squeeze(1).expand(n, b)
             weights = target.exp().clamp(0, 10) if cfg.advantage_weighting else torch.ones_like(target)

@@ -105,9 +105,15 @@ def spec_for(n_agents: int, n_actions: int = 3, default: int = 1) -> LearnerSpec
     )
 
 
+def data_teams(actions: torch.Tensor) -> torch.Tensor:
+    """partners="data": every agent scores the dataset's joint action, (N, B) -> (N, B, N)."""
+    n, b = actions.shape
+    return actions.T.unsqueeze(0).expand(n, b, n)
+
+
 def test_counterfactual_target_two_agents_by_hand():
-    """Eq. 8 for N = 2: subteams of the other agent are {} and {other}."""
-    learner = CastBCQDiscrete(spec_for(2))
+    """Eq. 8 for N = 2 with the dataset's partners: subteams of the other agent are {} and {other}."""
+    learner = CastBCQDiscrete(spec_for(2), partners="data")
     q = torch.arange(9, dtype=torch.float32).view(1, 9) ** 2  # Q(a0, a1) = (3 * a0 + a1)^2
     actions = torch.tensor([[2], [0]])  # agent_0 took 2, agent_1 took 0; default is 1
 
@@ -116,14 +122,14 @@ def test_counterfactual_target_two_agents_by_hand():
 
     delta_0 = ((Q(2, 0) - Q(1, 0)) + (Q(2, 1) - Q(1, 1))) / 2  # other kept / other masked to default
     delta_1 = ((Q(2, 0) - Q(2, 1)) + (Q(1, 0) - Q(1, 1))) / 2
-    got = learner.counterfactual(q, actions)
+    got = learner.counterfactual(q, data_teams(actions))
     assert got[:, 0].tolist() == pytest.approx([delta_0, delta_1])
     assert (delta_0, delta_1) == (30.0, -10.0)  # (27 + 33) / 2 and (-13 - 7) / 2
 
 
 def test_counterfactual_target_three_agents_by_hand():
     """N = 3: the 4 subteams of the two others are enumerated (4 <= M = 6)."""
-    learner = CastBCQDiscrete(spec_for(3, n_actions=2, default=0))
+    learner = CastBCQDiscrete(spec_for(3, n_actions=2, default=0), partners="data")
     values = torch.tensor([1.0, 2.0, 4.0, 8.0, 16.0, 32.0, 64.0, 128.0])  # Q(a) = 2^(4 a0 + 2 a1 + a2)
     q = values.view(1, 8)
     actions = torch.tensor([[1], [1], [1]])
@@ -135,7 +141,7 @@ def test_counterfactual_target_three_agents_by_hand():
     others = [(1, 1), (1, 0), (0, 1), (0, 0)]
     delta_0 = sum(Q(1, b, c) - Q(0, b, c) for b, c in others) / 4
     assert delta_0 == (128 - 8 + 64 - 4 + 32 - 2 + 16 - 1) / 4
-    got = learner.counterfactual(q, actions)
+    got = learner.counterfactual(q, data_teams(actions))
     assert float(got[0, 0]) == pytest.approx(delta_0)
     delta_2 = sum(Q(a, b, 1) - Q(a, b, 0) for a, b in [(1, 1), (0, 1), (1, 0), (0, 0)]) / 4
     assert float(got[2, 0]) == pytest.approx(delta_2)
@@ -144,7 +150,7 @@ def test_counterfactual_target_three_agents_by_hand():
 def test_without_subteams_only_the_empty_subteam_counts():
     learner = CastBCQDiscrete(spec_for(2), subteams=False)
     q = torch.arange(9, dtype=torch.float32).view(1, 9) ** 2
-    got = learner.counterfactual(q, torch.tensor([[2], [0]]))
+    got = learner.counterfactual(q, data_teams(torch.tensor([[2], [0]])))
     assert got[:, 0].tolist() == [36.0 - 9.0, 36.0 - 49.0]
 
 
@@ -154,9 +160,102 @@ def test_sampled_subteams_for_many_agents_average_to_the_enumeration():
     assert enumerated.enumerated_subteams is not None and sampled.enumerated_subteams is None
     q = torch.randn(1, 16, generator=torch.Generator().manual_seed(0)).expand(4000, 16)
     actions = torch.ones(4, 4000, dtype=torch.long)
-    exact = enumerated.counterfactual(q[:1], actions[:, :1])[:, 0]
-    estimate = sampled.counterfactual(q, actions).mean(dim=1)
+    exact = enumerated.counterfactual(q[:1], data_teams(actions[:, :1]))[:, 0]
+    estimate = sampled.counterfactual(q, data_teams(actions)).mean(dim=1)
     assert torch.allclose(estimate, exact, atol=0.1)
+
+
+def with_known_policies(learner: CastBCQDiscrete, q_individual: list[list[float]], bc_logits: list[list[float]]) -> CastBCQDiscrete:
+    """A learner built with hidden=() whose Q~_i(o, .) and G_i(. | o) are the given constants at every o."""
+    with torch.no_grad():
+        for net, values in ((learner.q_individual, q_individual), (learner.bc, bc_logits)):
+            net.weights[0].zero_()
+            net.biases[0].copy_(torch.tensor(values).unsqueeze(1))
+    return learner
+
+
+def one_observation(n_agents: int) -> dict[str, np.ndarray]:
+    return {f"agent_{i}": np.array([[0, 1]]) for i in range(n_agents)}
+
+
+def test_policy_partners_two_agents_by_hand():
+    """partners="policy": the other agent plays its BCQ-filtered argmax of Q~_j, then is masked or not."""
+    learner = with_known_policies(
+        CastBCQDiscrete(spec_for(2), hidden=()),
+        q_individual=[[5.0, 0.0, 0.0], [9.0, 0.0, 3.0]],  # agent_0's policy: 0; agent_1's best value, 0, is filtered out
+        bc_logits=[[0.0, 0.0, 0.0], [-10.0, 0.0, 0.0]],  # G_1(0) / max G_1 = e^-10 < 0.3, so agent_1's policy: 2
+    )
+    obs = learner.encoder.stacked(one_observation(2))
+    assert learner.policy_actions(obs)[:, 0].tolist() == [0, 2]
+    actions = torch.tensor([[2], [0]])  # dataset: agent_0 took 2, agent_1 took 0; default 1
+    teams = learner.partner_teams(obs, actions)
+    assert teams[:, 0].tolist() == [[2, 2], [0, 0]]  # agent i keeps its own dataset action
+
+    def Q(a0, a1):
+        return float((3 * a0 + a1) ** 2)
+
+    q = torch.tensor([[Q(a0, a1) for a0 in range(3) for a1 in range(3)]])
+    delta_0 = ((Q(2, 2) - Q(1, 2)) + (Q(2, 1) - Q(1, 1))) / 2  # partner at its policy's 2 / masked to default
+    delta_1 = ((Q(0, 0) - Q(0, 1)) + (Q(1, 0) - Q(1, 1))) / 2  # partner at its policy's 0 / masked
+    assert (delta_0, delta_1) == (36.0, -4.0)
+    assert learner.counterfactual(q, teams)[:, 0].tolist() == pytest.approx([delta_0, delta_1])
+    assert learner.counterfactual(q, data_teams(actions))[:, 0].tolist() == pytest.approx([30.0, -10.0])  # the data reading
+
+
+def test_policy_partners_three_agents_by_hand():
+    learner = with_known_policies(
+        CastBCQDiscrete(spec_for(3, n_actions=2, default=0), hidden=()),
+        q_individual=[[1.0, 0.0], [0.0, 1.0], [1.0, 0.0]],  # policies 0, 1, 0
+        bc_logits=[[0.0, 0.0]] * 3,
+    )
+    obs = learner.encoder.stacked(one_observation(3))
+    actions = torch.tensor([[1], [1], [1]])
+    teams = learner.partner_teams(obs, actions)
+    assert teams[:, 0].tolist() == [[1, 1, 0], [0, 1, 0], [0, 1, 1]]
+
+    def Q(a0, a1, a2):
+        return float(2 ** (4 * a0 + 2 * a1 + a2))
+
+    q = torch.tensor([[Q(*a) for a in itertools.product(range(2), repeat=3)]])
+    # agent_0: partners (1, 0), subteams {}, {1}, {2}, {1, 2} give (1, 0), (0, 0), (1, 0), (0, 0)
+    delta_0 = sum(Q(1, b, c) - Q(0, b, c) for b, c in [(1, 0), (0, 0), (1, 0), (0, 0)]) / 4
+    delta_1 = Q(0, 1, 0) - Q(0, 0, 0)  # both partners' policies are the default already
+    delta_2 = sum(Q(a, b, 1) - Q(a, b, 0) for a, b in [(0, 1), (0, 0), (0, 1), (0, 0)]) / 4
+    assert (delta_0, delta_1, delta_2) == (37.5, 3.0, 2.5)
+    assert learner.counterfactual(q, teams)[:, 0].tolist() == pytest.approx([delta_0, delta_1, delta_2])
+
+
+def test_joint_support_partners_play_a_supported_joint_action_with_the_own_action():
+    learner = with_known_policies(
+        CastBCQDiscrete(spec_for(3, n_actions=2, default=0), hidden=(), joint_support=True),
+        q_individual=[[1.0, 0.0], [0.0, 1.0], [0.0, 2.0]],  # policies 0, 1, 1
+        bc_logits=[[0.0, 0.0]] * 3,
+    )
+    obs = learner.encoder.stacked(one_observation(3))
+    actions = torch.tensor([[1], [1], [1]])
+    supported = torch.zeros(1, 8, dtype=torch.bool)
+    supported[0, learner.joint.index(torch.tensor([[1, 0, 0], [1, 1, 0], [0, 0, 1]]))] = True
+    teams = learner.partner_teams(obs, actions, supported)
+    # agent_0 (a_0 = 1): supported (1, 0, 0) and (1, 1, 0); partners' Q~ sums 0 + 0 and 1 + 0: (1, 1, 0)
+    # agent_1 (a_1 = 1): only (1, 1, 0) holds a_1 = 1; agent_2 (a_2 = 1): only (0, 0, 1)
+    assert teams[:, 0].tolist() == [[1, 1, 0], [1, 1, 0], [0, 0, 1]]
+    nothing = learner.partner_teams(obs, actions, torch.zeros(1, 8, dtype=torch.bool))
+    assert nothing.tolist() == learner.partner_teams(obs, actions).tolist()  # no support: the partners' own policies
+
+
+@pytest.mark.parametrize("partners", ["policy", "data"])
+@pytest.mark.parametrize("flags", [{}, {"csaa": False}, {"subteams": False}, {"clipped_double_q": False}, {"joint_support": True}])
+def test_ablations_train_with_either_partner_reading(partners, flags, spec, dataset):
+    learner = learners.make("cast-bcq", spec, seed=0, partners=partners, **flags)
+    rng = np.random.default_rng(0)
+    for _ in range(20):
+        metrics = learner.update(dataset.sample(32, rng).to_torch())
+    assert all(np.isfinite(float(v)) for v in metrics.values()), metrics
+
+
+def test_partners_must_be_named(spec):
+    with pytest.raises(ValueError, match="partners"):
+        CastBCQDiscrete(spec, partners="behavior")
 
 
 def test_ablation_flags_change_the_networks(spec):

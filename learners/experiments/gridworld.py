@@ -5,11 +5,14 @@ I-ICQ) fail to learn a policy that reaches the goal, while CAST-BCQ does. With
 so little data only some dataset seeds contain a goal-reaching episode at all,
 so the comparison has two parts:
 
-- ``random-100``: cliffnav/random-v0 under dataset seeds 0..K-1 (the canonical
-  seed 0 among them); run k trains on dataset seed k with training seed k, and
-  the table reports each dataset's number of goal episodes and every learner's
-  success on it, next to centralized BCQ (the best a BCQ-style learner can do
-  on that data).
+- ``random-100``: cliffnav/random-v0 under several dataset seeds. By default
+  run k trains on dataset seed k with training seed k (k < `seeds`); with
+  `dataset_seeds`, every listed dataset seed gets `seeds` training seeds, and
+  (`skip_goalless`) a dataset without a goal episode is not trained on: no
+  offline learner can find a goal its data never shows, so those runs count as
+  failures in the table without being run. The table reports each dataset's
+  number of goal episodes and every learner's success on it, next to
+  centralized BCQ (the best a BCQ-style learner can do on that data).
 - ``random-1000``: cliffnav/random-1000-v0 (1000 random trajectories), training
   seeds 0..K-1: a comparison that does not hinge on one dataset seed.
 
@@ -32,7 +35,10 @@ from learners.common.training import TrainConfig
 from learners.experiments.runs import Run, execute_all, plot_curves, slug, versions
 
 VARIANTS: dict[str, tuple[str, dict[str, Any]]] = {
-    "CAST-BCQ": ("cast-bcq", {}),
+    "CAST-BCQ": ("cast-bcq", {}),  # partners="policy", Algorithm 1 line 5's candidates: the paper's letter
+    "CAST-BCQ partners=data": ("cast-bcq", {"partners": "data"}),
+    "CAST-BCQ joint support": ("cast-bcq", {"joint_support": True}),
+    "CAST-BCQ joint support, partners=data": ("cast-bcq", {"joint_support": True, "partners": "data"}),
     "CAST-BCQ w/o CSAA": ("cast-bcq", {"csaa": False}),
     "CAST-BCQ w/o ST": ("cast-bcq", {"subteams": False}),
     "CAST-BCQ w/o CD": ("cast-bcq", {"clipped_double_q": False}),
@@ -45,7 +51,7 @@ PARTS = {"random-100": ("cliffnav/random-v0", True), "random-1000": ("cliffnav/r
 
 @dataclass(frozen=True)
 class ComparisonConfig:
-    seeds: int = 5  # runs per learner and part
+    seeds: int = 5  # runs per learner and part (training seeds per dataset seed with dataset_seeds)
     steps: int = 3000
     eval_every: int = 250
     eval_episodes: int = 5
@@ -53,11 +59,31 @@ class ComparisonConfig:
     workers: int = 1  # processes; each run uses one thread
     parts: tuple[str, ...] = tuple(PARTS)
     variants: tuple[str, ...] = tuple(VARIANTS)
+    dataset_seeds: tuple[int, ...] | None = None  # random-100's dataset seeds, each with `seeds` training seeds
+    skip_goalless: bool = True  # with dataset_seeds: do not train on datasets without a goal episode (count as failures)
 
     def __post_init__(self) -> None:
         for name in ("seeds", "steps", "eval_every", "eval_episodes", "batch_size", "workers"):
             if getattr(self, name) < 1:
                 raise ValueError(f"{name} must be positive, got {getattr(self, name)}")
+        if self.dataset_seeds is not None and not self.dataset_seeds:
+            raise ValueError("dataset_seeds, when given, must list at least one seed")
+
+
+def goal_episodes(dataset_id: str, seed: int | None) -> int:
+    """How many episodes of a dataset reach the goal (it is built if missing)."""
+    import ma_offline_envs
+
+    return int(ma_offline_envs.load_dataset(dataset_id, seed=seed, progress=False).episode_success.sum())
+
+
+def pairs(part: str, config: ComparisonConfig) -> list[tuple[int | None, int]]:
+    """(dataset seed, training seed) of every run of a part, trained or not."""
+    if not PARTS[part][1]:
+        return [(None, seed) for seed in range(config.seeds)]
+    if config.dataset_seeds is None:
+        return [(seed, seed) for seed in range(config.seeds)]
+    return [(k, seed) for k in config.dataset_seeds for seed in range(config.seeds)]
 
 
 def planned_runs(out: Path, config: ComparisonConfig) -> list[Run]:
@@ -67,14 +93,16 @@ def planned_runs(out: Path, config: ComparisonConfig) -> list[Run]:
     runs = []
     for part in config.parts:
         dataset_id, vary_dataset = PARTS[part]
+        trained = pairs(part, config)
+        if vary_dataset and config.dataset_seeds is not None and config.skip_goalless:
+            trained = [(k, seed) for k, seed in trained if goal_episodes(dataset_id, k) > 0]
         for variant in config.variants:
             learner, hyperparameters = VARIANTS[variant]
-            for seed in range(config.seeds):
+            for dataset_seed, seed in trained:
                 train = TrainConfig(config.steps, config.batch_size, config.eval_every, config.eval_episodes, seed=seed)
-                folder = out / "runs" / part / slug(variant) / f"seed{seed}"
-                runs.append(
-                    Run(part, variant, learner, hyperparameters, dataset_id, seed if vary_dataset else None, seed, str(folder), train)
-                )
+                name = f"seed{seed}" if config.dataset_seeds is None or not vary_dataset else f"data{dataset_seed}-seed{seed}"
+                folder = out / "runs" / part / slug(variant) / name
+                runs.append(Run(part, variant, learner, hyperparameters, dataset_id, dataset_seed, seed, str(folder), train))
     return runs
 
 
@@ -85,7 +113,11 @@ def run_comparison(
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     (out / "comparison.json").write_text(json.dumps({"config": asdict(config), "versions": versions()}, indent=2))
-    results = list(execute_all(planned_runs(out, config), config.workers, progress, title="grid-world comparison"))
+    runs = planned_runs(out, config)
+    results = [
+        {**result, "dataset_seed": run.dataset_seed}
+        for run, result in zip(runs, execute_all(runs, config.workers, progress, title="grid-world comparison"), strict=True)
+    ]
     missing = [r["dataset"] for r in results if r["goal_episodes"] is None]
     if missing:
         raise ValueError(f"{missing[0]} records no per-episode success; rebuild it: ma-offline build {missing[0]} --force")
@@ -93,22 +125,44 @@ def run_comparison(
     return results
 
 
+def held(curve: list[tuple]) -> bool:
+    """Reached the goal at some evaluation and at every evaluation after the first success."""
+    success = [point[2] == 1.0 for point in curve]
+    return any(success) and all(success[success.index(True) :])
+
+
 def summarize(results: list[dict[str, Any]], config: ComparisonConfig) -> dict[str, list[dict[str, Any]]]:
-    """Per part, one row per variant: final return mean/std over runs, success rate, per-run success."""
+    """Per part, one row per variant: success counts (final, at half the updates, held) over all planned runs.
+
+    Planned runs that were not trained (datasets without a goal episode) count as
+    failures; `columns` holds each dataset's (or training seed's) successes.
+    """
     tables = {}
+    half = config.steps // 2
     for part in config.parts:
+        planned = pairs(part, config)
         rows = []
         for variant in config.variants:
-            mine = sorted((r for r in results if r["group"] == part and r["label"] == variant), key=lambda r: r["seed"])
-            returns = np.array([r["final_return"] for r in mine])
+            mine = {(r["dataset_seed"], r["seed"]): r for r in results if r["group"] == part and r["label"] == variant}
+            trained = list(mine.values())
+            final = {key: mine[key]["final_success"] == 1.0 if key in mine else False for key in planned}
+            at_half = [any(p[0] == half and p[2] == 1.0 for p in r["curve"]) for r in trained]
+            returns = np.array([r["final_return"] for r in trained])
+            columns: dict[Any, list[bool]] = {}
+            for (dataset_seed, seed), success in final.items():
+                columns.setdefault(dataset_seed if PARTS[part][1] else seed, []).append(success)
             rows.append(
                 {
                     "variant": variant,
-                    "return_mean": float(returns.mean()),
-                    "return_std": float(returns.std()),
-                    "success_rate": float(np.mean([r["final_success"] for r in mine])),
-                    "per_run_success": [r["final_success"] for r in mine],
-                    "datasets": [(r["dataset"], r["goal_episodes"]) for r in mine],
+                    "planned": len(planned),
+                    "trained": len(trained),
+                    "final": sum(final.values()),
+                    "final_trained": sum(final[key] for key in mine),
+                    "at_half": sum(at_half),
+                    "held": sum(held(r["curve"]) for r in trained),
+                    "return_mean": float(returns.mean()) if len(returns) else float("nan"),
+                    "columns": columns,
+                    "goals": {r["dataset_seed"] if PARTS[part][1] else r["seed"]: r["goal_episodes"] for r in trained},
                 }
             )
         tables[part] = rows
@@ -117,24 +171,50 @@ def summarize(results: list[dict[str, Any]], config: ComparisonConfig) -> dict[s
 
 def markdown_tables(results: list[dict[str, Any]], config: ComparisonConfig) -> str:
     lines = []
+    half = config.steps // 2
     for part, rows in summarize(results, config).items():
         dataset_id, vary = PARTS[part]
-        datasets = rows[0]["datasets"]
         lines += [f"### {part}: `{dataset_id}`" + (" over dataset seeds" if vary else " (one dataset, training seeds)"), ""]
-        run_headers = [f"seed {i} ({goals} goal ep.)" for i, (_, goals) in enumerate(datasets)]
-        lines.append("| learner | final return (mean +- std) | success rate | " + " | ".join(run_headers) + " |")
-        lines.append("|---|---|---|" + "---|" * len(run_headers))
+        goals = {k: v for row in rows for k, v in row["goals"].items()}
+        keys = list(rows[0]["columns"])
+        if vary and config.dataset_seeds is not None:
+            holding = [k for k in keys if goals.get(k, 0) > 0]
+            lines += [
+                f"Dataset seeds {', '.join(map(str, keys))}: {len(holding)} of {len(keys)} hold a goal episode "
+                f"({', '.join(map(str, holding))}); {config.seeds} training seeds on each"
+                + (
+                    "; the others are not trained on (no learner can find a goal its data never shows) and count as failures."
+                    if config.skip_goalless
+                    else "."
+                ),
+                "",
+            ]
+            keys = holding
+        name = "data seed" if vary else "seed"
+        headers = [f"{name} {k} ({goals.get(k, 0)} goal ep.)" for k in keys]
+        lines.append(
+            f"| learner | final success (of trained) | at {half} updates | held to the end | final return (mean) | "
+            + " | ".join(headers)
+            + " |"
+        )
+        lines.append("|---|---|---|---|---|" + "---|" * len(headers))
         for row in rows:
-            marks = ["reached" if s == 1.0 else ("-" if s == 0.0 else f"{s:.2f}") for s in row["per_run_success"]]
+            marks = []
+            for k in keys:
+                col = row["columns"][k]
+                marks.append(("reached" if col[0] else "-") if len(col) == 1 else f"{sum(col)}/{len(col)}")
             lines.append(
-                f"| {row['variant']} | {row['return_mean']:.2f} +- {row['return_std']:.2f} | {row['success_rate']:.2f} | "
+                f"| {row['variant']} | {row['final']}/{row['planned']} ({row['final_trained']}/{row['trained']}) | "
+                f"{row['at_half']}/{row['trained']} | {row['held']}/{row['trained']} | {row['return_mean']:.2f} | "
                 + " | ".join(marks)
                 + " |"
             )
         lines.append("")
     lines.append(
-        f"{config.seeds} runs per learner, {config.steps} updates (batch {config.batch_size}), final evaluation over "
-        f"{config.eval_episodes} episodes; success = the evaluated policy reaches the goal. Optimal return 6.0."
+        f"{config.steps} updates (batch {config.batch_size}), evaluated every {config.eval_every} updates over "
+        f"{config.eval_episodes} episode(s); success = the evaluated greedy policy reaches the goal (the grid world and the "
+        "policies are deterministic, so one episode decides). 'held to the end': reached the goal at some evaluation and at "
+        "every later one. Optimal return 6.0."
     )
     return "\n".join(lines) + "\n"
 
@@ -142,9 +222,22 @@ def markdown_tables(results: list[dict[str, Any]], config: ComparisonConfig) -> 
 def write_results(out: Path, results: list[dict[str, Any]], config: ComparisonConfig) -> None:
     with open(out / "results.csv", "w", newline="") as f:
         writer = csv.writer(f)
-        writer.writerow(["part", "variant", "seed", "dataset", "goal_episodes", "final_return", "final_success"])
-        for r in sorted(results, key=lambda r: (r["group"], r["label"], r["seed"])):
-            writer.writerow([r["group"], r["label"], r["seed"], r["dataset"], r["goal_episodes"], r["final_return"], r["final_success"]])
+        writer.writerow(
+            ["part", "variant", "dataset_seed", "seed", "dataset", "goal_episodes", "final_return", "final_success", "curve_success"]
+        )
+        for r in sorted(results, key=lambda r: (r["group"], r["label"], r["dataset_seed"] or 0, r["seed"])):
+            curve = "".join("x" if p[2] == 1.0 else "." for p in r["curve"])
+            row = [
+                r["group"],
+                r["label"],
+                r["dataset_seed"],
+                r["seed"],
+                r["dataset"],
+                r["goal_episodes"],
+                r["final_return"],
+                r["final_success"],
+            ]
+            writer.writerow([*row, curve])
     (out / "results.md").write_text(markdown_tables(results, config))
     for part in config.parts:
         mine = [r for r in results if r["group"] == part]
