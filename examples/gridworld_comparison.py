@@ -26,8 +26,11 @@ if __name__ == "__main__":
     parser.add_argument("--eval-episodes", type=int, default=1, help="the grid world and the greedy policies are deterministic")
     parser.add_argument("--workers", type=int, default=1)
     parser.add_argument("--variants", nargs="*", default=None, help="a subset of learners.experiments.gridworld.VARIANTS")
+    parser.add_argument("--parts", nargs="*", default=None, help="random-100 and/or random-1000, in the order to run them")
     args = parser.parse_args()
     extra = {"variants": tuple(args.variants)} if args.variants else {}
+    if args.parts:
+        extra["parts"] = tuple(args.parts)
     run_and_report(
         args.out,
         seeds=args.seeds,

@@ -33,6 +33,10 @@ candidates; with partners="policy" the partners' actions are also taken from
 them: agent i's partners play the supported joint action containing a_i with
 the largest sum of their Q~_j (their own policies where none is supported).
 
+`counterfactual_from_target=True` evaluates Eq. 8 on the slowly moving target
+critics phi' rather than phi (phi, the default, is our reading of Eq. 8): a
+stabilizer tried against the greedy policy's flips.
+
 Ablations (flags, with either `partners`): csaa=False regresses Q~_i to
 Q_lam(o, a) (w/o CSAA; no partners are involved); subteams=False keeps only
 the empty subteam (w/o ST); clipped_double_q=False uses one joint Q with
@@ -73,6 +77,7 @@ class CastBCQDiscreteConfig:
     clipped_double_q: bool = True  # False: w/o CD
     advantage_weighting: bool = False  # the release's clip(exp(Delta_i), 0, 10) weights in Eq. 9
     partners: str = "policy"  # Eq. 8's a_-i: "policy" (the partners' current policies, the paper) or "data" (dataset actions)
+    counterfactual_from_target: bool = False  # True: Eq. 8 reads the target critics phi' instead of phi (a stabilizer)
     joint_support: bool = False  # True: Eq. 6 candidates (and partners) from a joint behavior classifier; not Algorithm 1 line 5
     max_joint_actions: int = 4096  # the joint Q enumerates joint actions; refuse larger spaces
     device: str = "cpu"  # "cpu", "cuda" or "auto"
@@ -246,7 +251,7 @@ class CastBCQDiscrete(TorchLearner):
 
         # Eq. 8 (or the plain joint value, w/o CSAA), then Eq. 9
         with torch.no_grad():
-            q_now = self.combined(q_all)
+            q_now = self.combined(self.joint_values(self.q_joint_target, joint_obs) if cfg.counterfactual_from_target else q_all)
             if cfg.csaa:
                 supported = self._joint_allowed(joint_obs) if self.joint_bc is not None else None
                 target = self.counterfactual(q_now, self.partner_teams(obs, actions, supported))

@@ -244,7 +244,10 @@ def test_joint_support_partners_play_a_supported_joint_action_with_the_own_actio
 
 
 @pytest.mark.parametrize("partners", ["policy", "data"])
-@pytest.mark.parametrize("flags", [{}, {"csaa": False}, {"subteams": False}, {"clipped_double_q": False}, {"joint_support": True}])
+@pytest.mark.parametrize(
+    "flags",
+    [{}, {"csaa": False}, {"subteams": False}, {"clipped_double_q": False}, {"joint_support": True}, {"counterfactual_from_target": True}],
+)
 def test_ablations_train_with_either_partner_reading(partners, flags, spec, dataset):
     learner = learners.make("cast-bcq", spec, seed=0, partners=partners, **flags)
     rng = np.random.default_rng(0)
@@ -325,10 +328,16 @@ def test_training_loop_logs_checkpoints_and_resumes_identically(spec, dataset, t
     assert (tmp_path / "whole" / "config.json").exists()
 
 
-def test_cast_bcq_reaches_the_goal_on_a_dataset_that_contains_it(tmp_path):
-    """Seeded, small budget, on the 1000-episode dataset whose goal coverage is checked first."""
+def test_cast_bcq_stays_successful_on_the_1000_episode_data(tmp_path):
+    """Regression: on cliffnav/random-1000-v0 the greedy policy, once it reaches the goal, keeps reaching it to 2000 updates.
+
+    The grid world and the greedy policy are deterministic, so one evaluation
+    episode decides; evaluated every 100 updates (about 15 s in all).
+    """
     data = ma_offline_envs.load_dataset("cliffnav/random-1000-v0", root=tmp_path, progress=False)
     assert data.episode_success.sum() >= 1  # without a goal episode nobody can learn the goal
     learner = learners.make("cast-bcq", LearnerSpec.from_dataset(data), seed=0)
-    history = learners.train(learner, data, TrainConfig(steps=1500, eval_every=500, eval_episodes=1, seed=0), learner_name="cast-bcq")
-    assert history[-1]["success_rate"] == 1.0, history
+    config = TrainConfig(steps=2000, batch_size=128, eval_every=100, eval_episodes=1, seed=0)
+    success = [row["success_rate"] == 1.0 for row in learners.train(learner, data, config, learner_name="cast-bcq")]
+    assert any(success), success
+    assert all(success[success.index(True) :]), success

@@ -34,17 +34,18 @@ import numpy as np
 from learners.common.training import TrainConfig
 from learners.experiments.runs import Run, execute_all, plot_curves, slug, versions
 
-VARIANTS: dict[str, tuple[str, dict[str, Any]]] = {
+VARIANTS: dict[str, tuple[str, dict[str, Any]]] = {  # in the order a budget-cut comparison runs them
     "CAST-BCQ": ("cast-bcq", {}),  # partners="policy", Algorithm 1 line 5's candidates: the paper's letter
     "CAST-BCQ partners=data": ("cast-bcq", {"partners": "data"}),
-    "CAST-BCQ joint support": ("cast-bcq", {"joint_support": True}),
-    "CAST-BCQ joint support, partners=data": ("cast-bcq", {"joint_support": True, "partners": "data"}),
-    "CAST-BCQ w/o CSAA": ("cast-bcq", {"csaa": False}),
-    "CAST-BCQ w/o ST": ("cast-bcq", {"subteams": False}),
-    "CAST-BCQ w/o CD": ("cast-bcq", {"clipped_double_q": False}),
     "BCQ (centralized)": ("bcq", {}),
     "I-BCQ": ("i-bcq", {}),
     "I-ICQ": ("i-icq", {}),
+    "CAST-BCQ w/o CSAA": ("cast-bcq", {"csaa": False}),
+    "CAST-BCQ w/o ST": ("cast-bcq", {"subteams": False}),
+    "CAST-BCQ w/o CD": ("cast-bcq", {"clipped_double_q": False}),
+    "CAST-BCQ joint support": ("cast-bcq", {"joint_support": True}),
+    "CAST-BCQ Eq. 8 on target critics": ("cast-bcq", {"counterfactual_from_target": True}),
+    "CAST-BCQ joint support, partners=data": ("cast-bcq", {"joint_support": True, "partners": "data"}),
 }
 PARTS = {"random-100": ("cliffnav/random-v0", True), "random-1000": ("cliffnav/random-1000-v0", False)}  # (ID, vary dataset seed)
 
