@@ -29,8 +29,6 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
 from learners.common.training import TrainConfig
 from learners.experiments.runs import Run, execute_all, plot_curves, slug, versions
 
@@ -126,6 +124,40 @@ def run_comparison(
     return results
 
 
+def finished_results(out_dir: str | os.PathLike, config: ComparisonConfig) -> list[dict[str, Any]]:
+    """The planned runs that already finished all `steps`, read back from their progress.csv, without training.
+
+    For a comparison cut short: tables of what ran (each table says how many runs it counts).
+    """
+    import ma_offline_envs
+
+    results = []
+    for run in planned_runs(Path(out_dir), config):
+        progress = Path(run.out_dir) / "progress.csv"
+        if not progress.exists():
+            continue
+        with open(progress, newline="") as f:
+            rows = list(csv.DictReader(f))
+        if not rows or int(rows[-1]["step"]) != config.steps:
+            continue
+        dataset = ma_offline_envs.load_dataset(run.dataset_id, seed=run.dataset_seed, progress=False)
+        curve = [(int(r["step"]), float(r["return_mean"]), float(r["success_rate"]), float("nan")) for r in rows]
+        results.append(
+            {
+                "group": run.group,
+                "label": run.label,
+                "seed": run.seed,
+                "dataset_seed": run.dataset_seed,
+                "dataset": dataset.dataset_id,
+                "goal_episodes": int(dataset.episode_success.sum()),
+                "final_return": curve[-1][1],
+                "final_success": curve[-1][2],
+                "curve": curve,
+            }
+        )
+    return results
+
+
 def held(curve: list[tuple]) -> bool:
     """Reached the goal at some evaluation and at every evaluation after the first success."""
     success = [point[2] == 1.0 for point in curve]
@@ -148,7 +180,6 @@ def summarize(results: list[dict[str, Any]], config: ComparisonConfig) -> dict[s
             trained = list(mine.values())
             final = {key: mine[key]["final_success"] == 1.0 if key in mine else False for key in planned}
             at_half = [any(p[0] == half and p[2] == 1.0 for p in r["curve"]) for r in trained]
-            returns = np.array([r["final_return"] for r in trained])
             columns: dict[Any, list[bool]] = {}
             for (dataset_seed, seed), success in final.items():
                 columns.setdefault(dataset_seed if PARTS[part][1] else seed, []).append(success)
@@ -161,7 +192,6 @@ def summarize(results: list[dict[str, Any]], config: ComparisonConfig) -> dict[s
                     "final_trained": sum(final[key] for key in mine),
                     "at_half": sum(at_half),
                     "held": sum(held(r["curve"]) for r in trained),
-                    "return_mean": float(returns.mean()) if len(returns) else float("nan"),
                     "columns": columns,
                     "goals": {r["dataset_seed"] if PARTS[part][1] else r["seed"]: r["goal_episodes"] for r in trained},
                 }
@@ -193,20 +223,18 @@ def markdown_tables(results: list[dict[str, Any]], config: ComparisonConfig) -> 
             keys = holding
         name = "data seed" if vary else "seed"
         headers = [f"{name} {k} ({goals.get(k, 0)} goal ep.)" for k in keys]
-        lines.append(
-            f"| learner | final success (of trained) | at {half} updates | held to the end | final return (mean) | "
-            + " | ".join(headers)
-            + " |"
-        )
-        lines.append("|---|---|---|---|---|" + "---|" * len(headers))
+        lines.append(f"| learner | final | at {half} | held | " + " | ".join(headers) + " |")
+        lines.append("|---|---|---|---|" + "---|" * len(headers))
         for row in rows:
             marks = []
             for k in keys:
                 col = row["columns"][k]
                 marks.append(("reached" if col[0] else "-") if len(col) == 1 else f"{sum(col)}/{len(col)}")
+            final = f"{row['final']}/{row['planned']}" + (
+                f" ({row['final_trained']}/{row['trained']})" if row["trained"] != row["planned"] else ""
+            )
             lines.append(
-                f"| {row['variant']} | {row['final']}/{row['planned']} ({row['final_trained']}/{row['trained']}) | "
-                f"{row['at_half']}/{row['trained']} | {row['held']}/{row['trained']} | {row['return_mean']:.2f} | "
+                f"| {row['variant']} | {final} | {row['at_half']}/{row['trained']} | {row['held']}/{row['trained']} | "
                 + " | ".join(marks)
                 + " |"
             )
@@ -214,8 +242,10 @@ def markdown_tables(results: list[dict[str, Any]], config: ComparisonConfig) -> 
     lines.append(
         f"{config.steps} updates (batch {config.batch_size}), evaluated every {config.eval_every} updates over "
         f"{config.eval_episodes} episode(s); success = the evaluated greedy policy reaches the goal (the grid world and the "
-        "policies are deterministic, so one episode decides). 'held to the end': reached the goal at some evaluation and at "
-        "every later one. Optimal return 6.0."
+        "policies are deterministic, so one episode decides). final: successes at the last evaluation over all planned runs "
+        "(over the trained runs in parentheses, where some were not trained); at N: successes at N updates, of the trained "
+        "runs; held: runs that reached the goal at some evaluation and at every later one. Final returns per run are in "
+        "results.csv (optimal return 6.0)."
     )
     return "\n".join(lines) + "\n"
 
