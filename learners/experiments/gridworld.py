@@ -167,33 +167,37 @@ def held(curve: list[tuple]) -> bool:
 def summarize(results: list[dict[str, Any]], config: ComparisonConfig) -> dict[str, list[dict[str, Any]]]:
     """Per part, one row per variant: success counts (final, at half the updates, held) over all planned runs.
 
-    Planned runs that were not trained (datasets without a goal episode) count as
-    failures; `columns` holds each dataset's (or training seed's) successes.
+    Planned runs on datasets without a goal episode (not trained, `skip_goalless`)
+    count as failures. `due` is how many runs should have been trained and
+    `trained` how many were (fewer when a comparison was cut short);
+    `columns` holds each dataset's (or training seed's) trained runs' successes.
     """
     tables = {}
     half = config.steps // 2
     for part in config.parts:
+        dataset_id, vary = PARTS[part]
         planned = pairs(part, config)
+        skipping = vary and config.dataset_seeds is not None and config.skip_goalless
+        goals = {k: goal_episodes(dataset_id, k) for k in dict.fromkeys(k for k, _ in planned)}
+        due = [key for key in planned if not skipping or goals[key[0]] > 0]
         rows = []
         for variant in config.variants:
             mine = {(r["dataset_seed"], r["seed"]): r for r in results if r["group"] == part and r["label"] == variant}
-            trained = list(mine.values())
-            final = {key: mine[key]["final_success"] == 1.0 if key in mine else False for key in planned}
-            at_half = [any(p[0] == half and p[2] == 1.0 for p in r["curve"]) for r in trained]
-            columns: dict[Any, list[bool]] = {}
-            for (dataset_seed, seed), success in final.items():
-                columns.setdefault(dataset_seed if PARTS[part][1] else seed, []).append(success)
+            trained = [mine[key] for key in due if key in mine]
+            columns: dict[Any, list[bool]] = {(k if vary else seed): [] for k, seed in due}
+            for r in trained:
+                columns[r["dataset_seed"] if vary else r["seed"]].append(r["final_success"] == 1.0)
             rows.append(
                 {
                     "variant": variant,
                     "planned": len(planned),
+                    "due": len(due),
                     "trained": len(trained),
-                    "final": sum(final.values()),
-                    "final_trained": sum(final[key] for key in mine),
-                    "at_half": sum(at_half),
+                    "final": sum(r["final_success"] == 1.0 for r in trained),
+                    "at_half": sum(any(p[0] == half and p[2] == 1.0 for p in r["curve"]) for r in trained),
                     "held": sum(held(r["curve"]) for r in trained),
                     "columns": columns,
-                    "goals": {r["dataset_seed"] if PARTS[part][1] else r["seed"]: r["goal_episodes"] for r in trained},
+                    "goals": goals if vary else {seed: goals[None] for _, seed in planned},
                 }
             )
         tables[part] = rows
@@ -206,33 +210,35 @@ def markdown_tables(results: list[dict[str, Any]], config: ComparisonConfig) -> 
     for part, rows in summarize(results, config).items():
         dataset_id, vary = PARTS[part]
         lines += [f"### {part}: `{dataset_id}`" + (" over dataset seeds" if vary else " (one dataset, training seeds)"), ""]
-        goals = {k: v for row in rows for k, v in row["goals"].items()}
+        goals = rows[0]["goals"]
         keys = list(rows[0]["columns"])
         if vary and config.dataset_seeds is not None:
-            holding = [k for k in keys if goals.get(k, 0) > 0]
+            holding = [k for k in goals if goals[k] > 0]
+            skipped = "; the others are not trained on (no learner can find a goal its data never shows) and count as failures"
             lines += [
-                f"Dataset seeds {', '.join(map(str, keys))}: {len(holding)} of {len(keys)} hold a goal episode "
+                f"Dataset seeds {', '.join(map(str, goals))}: {len(holding)} of {len(goals)} hold a goal episode "
                 f"({', '.join(map(str, holding))}); {config.seeds} training seeds on each"
-                + (
-                    "; the others are not trained on (no learner can find a goal its data never shows) and count as failures."
-                    if config.skip_goalless
-                    else "."
-                ),
+                + (skipped if config.skip_goalless else "")
+                + ".",
                 "",
             ]
-            keys = holding
         name = "data seed" if vary else "seed"
-        headers = [f"{name} {k} ({goals.get(k, 0)} goal ep.)" for k in keys]
+        headers = [f"{name} {k} ({goals[k]} goal ep.)" for k in keys]
         lines.append(f"| learner | final | at {half} | held | " + " | ".join(headers) + " |")
         lines.append("|---|---|---|---|" + "---|" * len(headers))
         for row in rows:
             marks = []
             for k in keys:
                 col = row["columns"][k]
-                marks.append(("reached" if col[0] else "-") if len(col) == 1 else f"{sum(col)}/{len(col)}")
-            final = f"{row['final']}/{row['planned']}" + (
-                f" ({row['final_trained']}/{row['trained']})" if row["trained"] != row["planned"] else ""
-            )
+                if not col:
+                    marks.append("not run")
+                else:
+                    marks.append(
+                        ("reached" if col[0] else "-") if len(col) == 1 and config.seeds == 1 or not vary else f"{sum(col)}/{len(col)}"
+                    )
+            final = f"{row['final']}/{row['planned']}"
+            if row["trained"] < row["due"]:
+                final += f" ({row['trained']} of {row['due']} runs done)"
             lines.append(
                 f"| {row['variant']} | {final} | {row['at_half']}/{row['trained']} | {row['held']}/{row['trained']} | "
                 + " | ".join(marks)
@@ -242,10 +248,10 @@ def markdown_tables(results: list[dict[str, Any]], config: ComparisonConfig) -> 
     lines.append(
         f"{config.steps} updates (batch {config.batch_size}), evaluated every {config.eval_every} updates over "
         f"{config.eval_episodes} episode(s); success = the evaluated greedy policy reaches the goal (the grid world and the "
-        "policies are deterministic, so one episode decides). final: successes at the last evaluation over all planned runs "
-        "(over the trained runs in parentheses, where some were not trained); at N: successes at N updates, of the trained "
-        "runs; held: runs that reached the goal at some evaluation and at every later one. Final returns per run are in "
-        "results.csv (optimal return 6.0)."
+        "policies are deterministic, so one episode decides). final: successes at the last evaluation, of all planned runs "
+        "(runs not trained count as failures; '(k of n runs done)' where a comparison was cut short); at N: successes at N "
+        "updates, of the trained runs; held: runs that reached the goal at some evaluation and at every later one. "
+        "Final returns per run are in results.csv (optimal return 6.0)."
     )
     return "\n".join(lines) + "\n"
 
