@@ -9,12 +9,16 @@ results.csv to examples/results/gridworld/ (per-run logs and checkpoints
 under its runs/ folder, which resumes an interrupted comparison).
 
     python examples/gridworld_comparison.py [--steps 2000] [--seeds 5] [--dataset-seeds 20] [--workers 1]
+
+`--report-only` trains nothing: it writes the tables and curves of the runs
+that have finished (for a comparison cut short; the tables say how many ran).
 """
 
 import argparse
 from pathlib import Path
 
 from learners.cli import run_and_report
+from learners.experiments.gridworld import ComparisonConfig, finished_results, write_results
 
 if __name__ == "__main__":
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -27,12 +31,12 @@ if __name__ == "__main__":
     parser.add_argument("--workers", type=int, default=1)
     parser.add_argument("--variants", nargs="*", default=None, help="a subset of learners.experiments.gridworld.VARIANTS")
     parser.add_argument("--parts", nargs="*", default=None, help="random-100 and/or random-1000, in the order to run them")
+    parser.add_argument("--report-only", action="store_true", help="tables and curves of the finished runs; train nothing")
     args = parser.parse_args()
     extra = {"variants": tuple(args.variants)} if args.variants else {}
     if args.parts:
         extra["parts"] = tuple(args.parts)
-    run_and_report(
-        args.out,
+    settings = dict(
         seeds=args.seeds,
         dataset_seeds=tuple(range(args.dataset_seeds)),
         steps=args.steps,
@@ -41,3 +45,9 @@ if __name__ == "__main__":
         workers=args.workers,
         **extra,
     )
+    if args.report_only:
+        config = ComparisonConfig(**settings)
+        write_results(args.out, finished_results(args.out, config), config)
+        print((args.out / "results.md").read_text())
+    else:
+        run_and_report(args.out, **settings)
