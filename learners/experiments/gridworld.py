@@ -245,6 +245,8 @@ def markdown_tables(results: list[dict[str, Any]], config: ComparisonConfig) -> 
                 + " |"
             )
         lines.append("")
+        if vary and any(row["trained"] < row["due"] for row in rows):
+            lines += balanced_table(results, part, rows, config) + [""]
     lines.append(
         f"{config.steps} updates (batch {config.batch_size}), evaluated every {config.eval_every} updates over "
         f"{config.eval_episodes} episode(s); success = the evaluated greedy policy reaches the goal (the grid world and the "
@@ -254,6 +256,36 @@ def markdown_tables(results: list[dict[str, Any]], config: ComparisonConfig) -> 
         "Final returns per run are in results.csv (optimal return 6.0)."
     )
     return "\n".join(lines) + "\n"
+
+
+def balanced_table(results: list[dict[str, Any]], part: str, rows: list[dict[str, Any]], config: ComparisonConfig) -> list[str]:
+    """For a comparison cut short: every learner on the same runs, the training seeds that all of them finished."""
+    due = [(k, seed) for k, seed in pairs(part, config) if rows[0]["goals"][k] > 0 or not config.skip_goalless]
+    done = {(r["label"], r["dataset_seed"], r["seed"]) for r in results if r["group"] == part}
+
+    def finished(variant: str, seed: int) -> bool:
+        return all((variant, k, s) in done for k, s in due if s == seed)
+
+    started = [row for row in rows if any(finished(row["variant"], seed) for seed in range(config.seeds))]
+    common = [seed for seed in range(config.seeds) if all(finished(row["variant"], seed) for row in started)]
+    if not common:
+        return []
+    half = config.steps // 2
+    lines = [
+        f"Every learner on the same runs: training seeds {', '.join(map(str, common))} on each goal-holding dataset "
+        "(learners that finished no training seed on all of them left out).",
+        "",
+        f"| learner | final | at {half} | held |",
+        "|---|---|---|---|",
+    ]
+    for row in started:
+        mine = [r for r in results if r["group"] == part and r["label"] == row["variant"] and r["seed"] in common]
+        final = sum(r["final_success"] == 1.0 for r in mine)
+        at_half = sum(any(p[0] == half and p[2] == 1.0 for p in r["curve"]) for r in mine)
+        lines.append(
+            f"| {row['variant']} | {final}/{len(mine)} | {at_half}/{len(mine)} | {sum(held(r['curve']) for r in mine)}/{len(mine)} |"
+        )
+    return lines
 
 
 def write_results(out: Path, results: list[dict[str, Any]], config: ComparisonConfig) -> None:
