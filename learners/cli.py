@@ -6,7 +6,7 @@ import json
 import math
 import os
 from pathlib import Path
-from typing import Annotated, Optional
+from typing import Annotated, Any, Optional
 
 import typer
 from rich.console import Console
@@ -190,9 +190,12 @@ def register_commands(app: typer.Typer) -> None:
         eval_every: Annotated[int, typer.Option(help="Evaluate every this many updates.")] = 200,
         eval_episodes: Annotated[int, typer.Option(help="Episodes per evaluation.")] = 5,
         workers: Annotated[int, typer.Option(help="Parallel processes (one thread each).")] = _default_workers(),
+        videos: Annotated[
+            bool, typer.Option(help="Also film each learner's first run on each part (video-*.gif beside the curves).")
+        ] = False,
     ) -> None:
         """The paper's Fig. 1 comparison: every learner and ablation, several seeds, curves and a table."""
-        run_and_report(out, seeds=seeds, steps=steps, eval_every=eval_every, eval_episodes=eval_episodes, workers=workers)
+        run_and_report(out, videos=videos, seeds=seeds, steps=steps, eval_every=eval_every, eval_episodes=eval_episodes, workers=workers)
 
     @app.command()
     def sweep(
@@ -329,8 +332,8 @@ def resolve_run_settings(preset: str | None, config_file: Path | None, hyper: st
     return {"preset": chosen, "train": train, "hyperparameters": hyperparameters}
 
 
-def run_and_report(out: Path, **settings: int) -> None:
-    from learners.experiments.gridworld import PARTS, ComparisonConfig, markdown_tables, run_comparison
+def run_and_report(out: Path, videos: bool = False, **settings: Any) -> None:
+    from learners.experiments.gridworld import PARTS, ComparisonConfig, markdown_tables, planned_runs, run_comparison
 
     try:
         config = ComparisonConfig(**settings)
@@ -338,6 +341,11 @@ def run_and_report(out: Path, **settings: int) -> None:
         console.print(f"[bold red]error:[/] {err}")
         raise typer.Exit(1) from None
     results = run_comparison(out, config)
+    if videos:
+        from learners.experiments.videos import write_run_videos
+
+        for path in write_run_videos(planned_runs(out, config), out, suffix=".gif"):
+            console.print(f"video: {path}")
     console.print(Markdown(markdown_tables(results, config)))
     console.print(f"table: {out / 'results.md'}")
     for part in PARTS:

@@ -103,3 +103,11 @@ def test_delete():
     invoke("build", "cliffnav/random-v0")
     assert invoke("delete", "cliffnav/random-v0").exit_code == 0
     assert invoke("delete", "cliffnav/random-v0").exit_code == 1
+
+
+def test_compare_gridworld_films_each_learner(tmp_path):
+    args = ["--out", str(tmp_path), "--seeds", "1", "--steps", "4", "--eval-every", "2", "--eval-episodes", "1", "--workers", "1"]
+    result = invoke("compare-gridworld", *args, "--videos")
+    assert result.exit_code == 0, result.output
+    videos = sorted(p.name for p in tmp_path.glob("video-*.gif"))
+    assert "video-random-1000-cast-bcq.gif" in videos and all((tmp_path / v).read_bytes()[:3] == b"GIF" for v in videos)
