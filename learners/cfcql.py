@@ -46,6 +46,7 @@ from learners.common.encoding import encode, encoded_dim
 from learners.common.networks import AMX_WIDTH, StackedMLP, adam, soft_update
 from learners.common.offline import (
     CountingLearner,
+    actor_critic_components,
     clamp,
     clip_grad_norm_per_member,
     conservative_gap,
@@ -121,14 +122,7 @@ class CFCQL(CountingLearner):
         self.held = {"actor_loss": torch.zeros((), device=self.device)}
 
     def components(self) -> dict[str, Any]:
-        return {
-            "actor": self.actor,
-            "actor_target": self.actor_target,
-            "critic": self.critic,
-            "critic_target": self.critic_target,
-            "actor_optimizer": self.actor_optimizer,
-            "critic_optimizer": self.critic_optimizer,
-        }
+        return actor_critic_components(self)
 
     def pi(self, obs: torch.Tensor, network: StackedMLP | None = None) -> torch.Tensor:
         return squash((network or self.actor)(obs).float(), self.actions)

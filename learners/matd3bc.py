@@ -35,7 +35,16 @@ import torch
 from learners.common.base import setup_continuous
 from learners.common.config import build_config
 from learners.common.networks import AMX_WIDTH, StackedMLP, adam, soft_update
-from learners.common.offline import CountingLearner, clamp, half_range, per_agent_mse, squash, stacked_observations, twin
+from learners.common.offline import (
+    CountingLearner,
+    actor_critic_components,
+    clamp,
+    half_range,
+    per_agent_mse,
+    squash,
+    stacked_observations,
+    twin,
+)
 from learners.common.precision import autocast
 from learners.interface import LearnerSpec
 from ma_offline_envs import TorchBatch
@@ -92,14 +101,7 @@ class MATD3BC(CountingLearner):
         self.held = {k: torch.zeros((), device=self.device) for k in ("actor_loss", "bc_loss")}
 
     def components(self) -> dict[str, Any]:
-        return {
-            "actor": self.actor,
-            "actor_target": self.actor_target,
-            "critic": self.critic,
-            "critic_target": self.critic_target,
-            "actor_optimizer": self.actor_optimizer,
-            "critic_optimizer": self.critic_optimizer,
-        }
+        return actor_critic_components(self)
 
     def pi(self, obs: torch.Tensor, network: StackedMLP | None = None) -> torch.Tensor:
         return squash((network or self.actor)(obs).float(), self.actions)

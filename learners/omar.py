@@ -47,6 +47,7 @@ from learners.common.base import TorchLearner, setup_continuous
 from learners.common.config import build_config
 from learners.common.networks import AMX_WIDTH, StackedMLP, adam, soft_update
 from learners.common.offline import (
+    actor_critic_components,
     cem_search,
     clip_grad_norm_per_member,
     conservative_gap,
@@ -122,14 +123,7 @@ class OMAR(TorchLearner):
         self.critic_optimizer = adam(list(self.critic.parameters()), cfg.lr)
 
     def components(self) -> dict[str, Any]:
-        return {
-            "actor": self.actor,
-            "actor_target": self.actor_target,
-            "critic": self.critic,
-            "critic_target": self.critic_target,
-            "actor_optimizer": self.actor_optimizer,
-            "critic_optimizer": self.critic_optimizer,
-        }
+        return actor_critic_components(self)
 
     def pi(self, obs: torch.Tensor, network: StackedMLP | None = None) -> torch.Tensor:
         return squash((network or self.actor)(obs).float(), self.actions)

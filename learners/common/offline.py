@@ -20,6 +20,13 @@ from learners.common.base import TorchLearner
 from learners.common.encoding import BoxActions
 from learners.common.networks import StackedMLP
 
+ACTOR_CRITIC = ("actor", "actor_target", "critic", "critic_target", "actor_optimizer", "critic_optimizer")
+
+
+def actor_critic_components(learner: Any) -> dict[str, Any]:
+    """The checkpointed parts of a learner with an actor, a critic, their targets and their optimizers."""
+    return {name: getattr(learner, name) for name in ACTOR_CRITIC}
+
 
 def squash(raw: torch.Tensor, actions: BoxActions) -> torch.Tensor:
     """center + half-range * tanh(raw): (N, rows, W) network outputs -> actions inside each agent's box."""
