@@ -24,6 +24,10 @@ def test_help_everywhere():
         ["learners"],
         ["train"],
         ["compare-gridworld"],
+        ["sweep"],
+        ["evaluate"],
+        ["create"],
+        ["doctor"],
     ]
     for command in commands:
         result = invoke(*command, "--help")
