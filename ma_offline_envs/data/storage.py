@@ -281,9 +281,8 @@ def write_dataset(
     }
     staging_root = root / STAGING_DIR
     try:
-        staging_root.mkdir(exist_ok=True)
         stale_staging(root)
-        staging_root.mkdir(exist_ok=True)  # the cleaning removes it when it is empty
+        staging_root.mkdir(exist_ok=True)  # after the cleaning, which removes it when it is empty
         token = uuid.uuid4().hex
         lock = staging_root / f"{token}.lock"
         with try_lock(lock):  # a fresh name: always ours
