@@ -51,11 +51,12 @@ def gymnasium_robotics_env(task: str, partition: str):
 # --- IDs -------------------------------------------------------------------
 def test_mamujoco_ids_follow_one_pattern():
     ids = {i for i in recipes.DATASETS if i.startswith("mamujoco/")}
-    expected = {f"mamujoco/{task}-{p}/{kind}-v0" for task, p in FAMILIES for kind in KINDS}
+    expected = {f"mamujoco/{task}-{p}/{kind}-v0" for task, p in FAMILIES for kind in (*KINDS, "medium-replay")}
     assert ids == expected and "mamujoco/halfcheetah-2x3/medium-expert-v0" in ids
     for dataset_id in ids:
         recipe = recipes.DATASETS[dataset_id]
-        assert recipe.episodes == 1000 and recipe.params["max_steps"] == 1000
+        replay = dataset_id.endswith("/medium-replay-v0")
+        assert recipe.episodes == (None if replay else 1000) and recipe.params["max_steps"] == 1000
         assert gymnasium.spec(recipe.env_id) and recipe.pettingzoo_env_id in pettingzoo.parallel_registry
     assert recipes.DATASETS["mamujoco/hopper-3x1/expert-v0"].params["action_noise_std"] == ACTION_NOISE_STD
 

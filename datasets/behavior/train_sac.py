@@ -9,6 +9,12 @@ steps and exports each checkpoint's actor as a safetensors file that
 dataset). Full training state is saved at every checkpoint so an interrupted
 run resumes where it stopped.
 
+An uninterrupted run is deterministic on a given CPU (a rerun reproduces every
+checkpoint's bytes), which the medium-replay datasets rely on: their recipe
+reruns this run to the medium checkpoint and checks the actor's sha256. A
+resumed run is not (the environment's generator restarts unseeded), so a
+policy meant for medium-replay must come from a run that never resumed.
+
 Usage (one single-thread process; see datasets/README.md)::
 
     python datasets/behavior/train_sac.py --task HalfCheetah-v5 --steps 300000
@@ -36,23 +42,8 @@ from safetensors.numpy import save_file  # noqa: E402
 from sbx import SAC  # noqa: E402
 from stable_baselines3.common.callbacks import BaseCallback  # noqa: E402
 
-
-def export_actor(model: SAC) -> dict[str, np.ndarray]:
-    """Flax actor params -> torch-layout arrays (weight is out x in).
-
-    sbx's SquashedGaussianActor is Dense layers with ReLU, then a mean head and
-    a log-std head; the deterministic action is tanh(mean).
-    """
-    params = model.policy.actor_state.params["params"]
-    names = sorted(params, key=lambda n: int(n.split("_")[1]))
-    *hidden, mean_head, _log_std_head = names
-    tensors: dict[str, np.ndarray] = {}
-    for i, name in enumerate(hidden):
-        tensors[f"hidden.{i}.weight"] = np.asarray(params[name]["kernel"]).T.copy()
-        tensors[f"hidden.{i}.bias"] = np.asarray(params[name]["bias"]).copy()
-    tensors["mean.weight"] = np.asarray(params[mean_head]["kernel"]).T.copy()
-    tensors["mean.bias"] = np.asarray(params[mean_head]["bias"]).copy()
-    return {k: v.astype(np.float32) for k, v in tensors.items()}
+# The SAC settings and the actor export live in the package: the medium-replay recipe reruns this run with them.
+from ma_offline_envs.data.sac_replay import SAC_LEARNING_STARTS, export_actor, make_sac  # noqa: E402
 
 
 def numpy_actor(tensors: dict[str, np.ndarray], obs: np.ndarray) -> np.ndarray:
@@ -140,11 +131,10 @@ def main(argv: list[str] | None = None) -> None:
         print(f"resuming {args.task} at step {model.num_timesteps}", flush=True)
         reset = False
     else:
-        # RL-Zoo's MuJoCo settings for SAC: 10k random warm-up steps.
-        model = SAC("MlpPolicy", env, learning_starts=10_000, seed=args.seed, verbose=0)
+        model = make_sac(env, args.seed)
         reset = True
         (out / "config.json").write_text(
-            json.dumps({**vars(args), "out": str(args.out), "algo": "sbx.SAC", "learning_starts": 10_000}, indent=2)
+            json.dumps({**vars(args), "out": str(args.out), "algo": "sbx.SAC", "learning_starts": SAC_LEARNING_STARTS}, indent=2)
         )
     remaining = args.steps - model.num_timesteps
     if remaining > 0:

@@ -138,7 +138,9 @@ def build_dataset(
 def _build(recipe: Recipe, seed: int | None, target_id: str, root: PathLike | None, force: bool, progress: bool) -> Path:
     count = recipe.episodes
     input_files = recipe.input_files()  # hashed before the build reads them
-    advance, close = _rich_progress(count, f"building {target_id}") if progress else (lambda: None, lambda: None)
+    label = f"building {target_id}" + (" (environment steps)" if recipe.progress_steps else "")
+    bar = _rich_progress(recipe.progress_steps or count, label) if progress else None
+    advance, close = bar or (lambda: None, lambda: None)
     try:
         data = recipe.build(seed, count, advance)
     finally:
@@ -154,7 +156,14 @@ def _build(recipe: Recipe, seed: int | None, target_id: str, root: PathLike | No
         description=recipe.description,
         state_space=joint.state_space,
         default_actions=defaults,
-        recipe={"id": recipe.dataset_id, "seed": seed, "episodes": count, "params": recipe.params, "input_files": input_files},
+        recipe={
+            "id": recipe.dataset_id,
+            "seed": seed,
+            "episodes": len(data),
+            "params": recipe.params,
+            "input_files": input_files,
+            **({"build_notes": data.notes} if getattr(data, "notes", None) else {}),
+        },
         env_kwargs=recipe.env_kwargs,
         root=root,
         overwrite=force,

@@ -9,6 +9,13 @@ import numpy as np
 from ma_offline_envs.data.dataset import MultiAgentDataset
 
 
+def _rerun_rows(rerun: dict | None) -> list[tuple[str, str]]:
+    if not rerun:
+        return []
+    verdict = "yes" if rerun["reproduces_shipped_medium"] else "no: the replay of an equivalent run on this machine"
+    return [("SAC rerun reproduced the medium policy", f"{verdict} (actor sha256 {rerun['actor_sha256']})")]
+
+
 def card_rows(dataset: MultiAgentDataset) -> list[tuple[str, str]]:
     meta = dataset.metadata
     ours = meta.get("ma_offline_envs", {})
@@ -46,6 +53,7 @@ def card_rows(dataset: MultiAgentDataset) -> list[tuple[str, str]]:
             f"{recipe.get('id')} seed {recipe.get('seed')}, {recipe.get('episodes')} episodes, algorithm {meta.get('algorithm_name')}",
         ),
         *((f"sha256 of {path}", sha) for path, sha in recipe.get("input_files", {}).items()),
+        *_rerun_rows(recipe.get("build_notes", {}).get("sac_rerun")),
         ("written by", made_by),
         ("sha256 of main_data.hdf5", str(ours.get("checksum", {}).get("digest"))),
     ]

@@ -115,6 +115,14 @@ class Episode:
         return float(self.rewards.sum())
 
 
+class NotedEpisodes(list):
+    """A recipe's episodes plus notes on how this build went, which the metadata keeps as ``recipe.build_notes``."""
+
+    def __init__(self, episodes: list[Episode], notes: dict[str, Any]):
+        super().__init__(episodes)
+        self.notes = notes
+
+
 @dataclass(frozen=True)
 class MultiAgentDataset:
     """An offline dataset of a cooperative multi-agent task.

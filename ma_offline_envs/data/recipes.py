@@ -20,7 +20,7 @@ import numpy as np
 
 from ma_offline_envs.behavior import ACTION_NOISE_STD, LEVELS, POLICY_DIR, RANDOM, policy_card, policy_name, shipped_card
 from ma_offline_envs.data.collect import collect, episode_seeds
-from ma_offline_envs.data.dataset import Episode
+from ma_offline_envs.data.dataset import Episode, NotedEpisodes
 from ma_offline_envs.data.lockstep import SLOTS, rollout_mamujoco
 
 Progress = Callable[[], None]
@@ -35,7 +35,7 @@ class Recipe:
     env_id: str  # the Gymnasium joint-MDP ID stored in Minari's env_spec
     pettingzoo_env_id: str  # the same environment in PettingZoo's registry
     algorithm_name: str
-    episodes: int
+    episodes: int | None  # None: as many as the recipe makes (medium-replay: the episodes of a SAC run)
     build: Callable[[int, int, Progress], list[Episode]]  # (seed, episodes, progress) -> episodes
     reference_scores: Callable[[], dict[str, float]]  # ref_min_score, ref_max_score, ...
     canonical_seed: int = 0
@@ -44,6 +44,7 @@ class Recipe:
     # The files the build reads (behavior policies), as {path relative to the package's parent: sha256 now}.
     # Recorded in the metadata; a local copy whose record differs from the shipped files is stale.
     input_files: Callable[[], dict[str, str]] = dict
+    progress_steps: int | None = None  # the progress bar counts this many environment steps instead of episodes
 
     def variant_id(self, seed: int | None) -> str:
         """The ID that stores this recipe's dataset for `seed`."""
@@ -184,6 +185,7 @@ D4RL_V2_SCORES = {
 MAMUJOCO_EPISODES = 1000
 MAMUJOCO_MAX_STEPS = 1000
 MAMUJOCO_KINDS = ("medium-expert", "medium", "expert", "random")
+MEDIUM_REPLAY = "medium-replay"
 
 
 def balanced_assignments(agents: list[str], levels: tuple[str, ...], count: int, rng: np.random.Generator) -> list[dict[str, str]]:
@@ -312,9 +314,93 @@ def _add_mamujoco(task: str, partition: str, kind: str, version: int = 0, polici
     )
 
 
+def medium_replay_episodes(
+    task: str, seed: int, episodes: int | None, progress: Progress = lambda: None, *, partition: str, medium: str
+) -> list[Episode]:
+    """The episodes of ``mamujoco/<task>-<partition>/medium-replay-vN``: the replay of the SAC run behind `medium`.
+
+    Reruns that run (`sac_replay`), so it takes minutes to an hour and needs the
+    ``train`` extra; `episodes` is ignored (the run decides how many there are).
+    The notes say whether the rerun reproduced the shipped medium actor.
+    """
+    from ma_offline_envs.data.sac_replay import SAC_LEARNING_STARTS, medium_replay_stream, partition_episodes
+
+    card = shipped_card(medium)
+    config = card["training_config"]
+    if seed != 0:
+        raise ValueError(
+            f"medium-replay is the replay of the one SAC run (seed {config['seed']}) that made {medium}; it has no seed variants"
+        )
+    if config.get("algo") != "sbx.SAC" or config.get("learning_starts") != SAC_LEARNING_STARTS:
+        raise ValueError(f"{medium} was not trained with this recipe's SAC settings ({config}); its run cannot be rerun here")
+    stream, rerun_sha256 = medium_replay_stream(card["task"], int(card["training_steps"]), int(config["seed"]), card["sha256"], progress)
+    rerun = {"actor_sha256": rerun_sha256, "reproduces_shipped_medium": rerun_sha256 == card["sha256"]}
+    return NotedEpisodes(partition_episodes(SCENARIOS[task], partition, stream, MAMUJOCO_MAX_STEPS), {"sac_rerun": rerun})
+
+
+def _add_medium_replay(task: str, partition: str, version: int = 0, medium: str | None = None) -> None:
+    """Register ``mamujoco/<task>-<partition>/medium-replay-v<version>``, the replay behind the `medium` policy file."""
+    scenario = SCENARIOS[task]
+    medium = medium or policy_name(task, "medium")
+    steps = int(shipped_card(medium)["training_steps"])
+    _add(
+        Recipe(
+            dataset_id=f"mamujoco/{task}-{partition}/{MEDIUM_REPLAY}-v{version}",
+            description=(
+                f"Multi-agent MuJoCo {scenario} {partition}: every transition the SAC run that made the medium behavior "
+                f"policy had collected by its step {steps:,} (its replay buffer, D4RL's medium-replay), split into "
+                "episodes and observed by the partition's agents. Rebuilt by rerunning that run, checked against the "
+                "shipped medium policy's sha256."
+            ),
+            env_id=f"ma_offline_envs/{scenario}-{partition}-Joint-v0",
+            pettingzoo_env_id=f"ma_offline_envs/{scenario}-{partition}-v0",
+            algorithm_name="sbx SAC (its replay buffer up to the medium checkpoint)",
+            episodes=None,
+            build=functools.partial(medium_replay_episodes, task, partition=partition, medium=medium),
+            reference_scores=_mamujoco_references(task, policy_name(task, "expert")),
+            params={
+                "scenario": scenario,
+                "partition": partition,
+                "max_steps": MAMUJOCO_MAX_STEPS,
+                "behavior_policies": {"medium": f"ma_offline_envs/policies/{medium}.safetensors"},
+                "sac_steps": steps,
+                "transitions": steps - 1,
+                "assignment": "one single-agent SAC policy, changing as it learned (the first 10,000 steps uniformly random)",
+            },
+            env_kwargs={"max_cycles": MAMUJOCO_MAX_STEPS},
+            input_files=_policy_files([medium]),
+            progress_steps=steps,
+        )
+    )
+
+
+def _add_revision(task: str, partition: str, revision: str, version: int) -> None:
+    """Register version `version` of the datasets that use a policy the task's `revision` pick replaced.
+
+    ``select_policies.py --revision r1`` ships only the levels whose pick changed
+    (``hopper-medium-r1``); a kind is bumped only if it reads one of them.
+    """
+    picks = {
+        level: f"{policy_name(task, level)}-{revision}"
+        for level in LEVELS
+        if (POLICY_DIR / f"{policy_name(task, level)}-{revision}.json").is_file()
+    }
+    for kind in ("medium-expert", *LEVELS):
+        if set(picks) & ({kind} if kind in LEVELS else set(LEVELS)):
+            _add_mamujoco(task, partition, kind, version, picks)
+    if "medium" in picks:
+        _add_medium_replay(task, partition, version, picks["medium"])
+
+
+# Later picks of a task's policies, each with the dataset version its datasets take.
+REVISIONS = {"hopper": ("r1", 1)}
+
 for _task, (_, _partition) in MAMUJOCO_TASKS.items():
     for _kind in MAMUJOCO_KINDS:
         _add_mamujoco(_task, _partition, _kind)
+    _add_medium_replay(_task, _partition)
+    if _task in REVISIONS:
+        _add_revision(_task, _partition, *REVISIONS[_task])
 
 
 def policies_shipped(task: str) -> bool:
@@ -333,3 +419,4 @@ for _task, _partitions in MORE_PARTITIONS.items():
     for _partition in _partitions:
         for _kind in MAMUJOCO_KINDS:
             _add_mamujoco(_task, _partition, _kind)
+        _add_medium_replay(_task, _partition)
