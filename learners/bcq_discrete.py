@@ -8,6 +8,14 @@ classifier G(a | o), a Q network and its target copy.
   Q(o, a) <- y   (Huber loss)
 Acting: argmax of Q(o, .) over the thresholded actions.
 
+Action masks (SMAX): where the batch has `action_masks` / `next_action_masks`,
+G's softmax, the threshold and the argmax run over the available actions only
+(at o for G, at o' for a*), and `act` takes the environment's masks
+(``infos[agent]["action_mask"]``); without masks every action of the space is
+available. I-BCQ never lists joint actions, so it runs on any number of agents;
+centralized BCQ enumerates them and refuses more than `MAX_JOINT_ACTIONS`;
+its joint action is available where every agent's part is.
+
 I-BCQ (`joint=False`): agent i learns from (o_i, a_i, r, o'_i) alone, as if the
 others were part of the environment; decentralized by construction.
 BCQ (`joint=True`): one member over the joint observation and the joint
@@ -18,16 +26,18 @@ data, but it needs every agent's observation to act (not decentralized).
 from __future__ import annotations
 
 import copy
+import math
 from collections.abc import Mapping
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, ClassVar
 
 import numpy as np
 import torch
 import torch.nn.functional as F
 
 from learners.common.base import TorchLearner, pick_device
-from learners.common.discrete import action_counts, bcq_allowed, masked_argmax, valid_action_mask
+from learners.common.config import build_config
+from learners.common.discrete import MAX_JOINT_ACTIONS, action_counts, available_actions, bcq_allowed, masked_argmax, valid_action_mask
 from learners.common.encoding import JointActions, ObservationEncoder, stack_actions
 from learners.common.networks import StackedMLP, soft_update
 from learners.interface import LearnerSpec
@@ -36,6 +46,10 @@ from ma_offline_envs import TorchBatch
 
 @dataclass(frozen=True)
 class DiscreteBCQConfig:
+    """Our settings; both presets are these defaults (a sweep passes one; it sets only the training batch)."""
+
+    PRESETS: ClassVar[dict[str, dict[str, Any]]] = {"paper": {}, "cpu": {}}
+
     hidden: tuple[int, ...] = (64, 64)
     lr: float = 1e-3
     gamma: float = 0.99
@@ -49,20 +63,23 @@ class DiscreteBCQ(TorchLearner):
 
     joint_view: bool
 
-    def __init__(self, spec: LearnerSpec, seed: int = 0, **config: Any):
-        self.config = cfg = DiscreteBCQConfig(**config)
+    def __init__(self, spec: LearnerSpec, seed: int = 0, preset: str = "paper", **config: Any):
+        self.config = cfg = build_config(DiscreteBCQConfig, preset, config)
         self.spec, self.agents = spec, list(spec.agents)
         self.device = pick_device(cfg.device)
         self.generator = torch.Generator().manual_seed(seed)
         counts = action_counts(spec)
         self.encoder = ObservationEncoder(self.agents, spec.observation_spaces, self.device)
-        self.joint = JointActions(counts, self.device)
+        self.agent_valid = valid_action_mask(counts, self.device)  # (N, A): each agent's action slots
         if self.joint_view:
+            if math.prod(counts) > MAX_JOINT_ACTIONS:
+                raise ValueError(f"centralized BCQ enumerates joint actions: {math.prod(counts)} exceed {MAX_JOINT_ACTIONS}")
+            self.joint = JointActions(counts, self.device)
             members, width, n_actions = 1, self.encoder.joint_width, self.joint.size
             self.valid = torch.ones(1, n_actions, dtype=torch.bool, device=self.device)
         else:
             members, width, n_actions = len(self.agents), self.encoder.width, max(counts)
-            self.valid = valid_action_mask(counts, self.device)
+            self.valid = self.agent_valid
         self.bc = StackedMLP(members, width, tuple(cfg.hidden), n_actions, self.generator).to(self.device)
         self.q = StackedMLP(members, width, tuple(cfg.hidden), n_actions, self.generator).to(self.device)
         self.q_target = copy.deepcopy(self.q)
@@ -77,9 +94,16 @@ class DiscreteBCQ(TorchLearner):
             return self.encoder.joint(observations).unsqueeze(0)
         return self.encoder.stacked(observations)
 
-    def _allowed(self, obs: torch.Tensor) -> torch.Tensor:
-        logits = self.bc(obs).masked_fill(~self.valid.unsqueeze(1), float("-inf"))
-        return bcq_allowed(logits, self.config.threshold) & self.valid.unsqueeze(1), logits
+    def _available(self, masks: Mapping[str, Any] | None, rows: int) -> torch.Tensor:
+        """(members, rows, actions): the valid actions, only the available ones where masks are given."""
+        if masks is None:
+            return self.valid.unsqueeze(1).expand(-1, rows, -1)
+        available = available_actions(self.agents, masks, self.agent_valid, rows)  # (N, rows, A)
+        return self.joint.allowed(available).unsqueeze(0) if self.joint_view else available
+
+    def _allowed(self, obs: torch.Tensor, available: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        logits = self.bc(obs).masked_fill(~available, float("-inf"))
+        return bcq_allowed(logits, self.config.threshold) & available, logits
 
     def update(self, batch: TorchBatch) -> dict[str, torch.Tensor]:
         cfg = self.config
@@ -89,10 +113,10 @@ class DiscreteBCQ(TorchLearner):
             actions = self.joint.index(actions.T).unsqueeze(0)  # (1, B)
         members, b = actions.shape
 
-        _, logits = self._allowed(obs)
+        _, logits = self._allowed(obs, self._available(batch.action_masks, b))
         bc_loss = F.cross_entropy(logits.reshape(members * b, -1), actions.reshape(-1))
         with torch.no_grad():
-            allowed_next, _ = self._allowed(next_obs)
+            allowed_next, _ = self._allowed(next_obs, self._available(batch.next_action_masks, b))
             best_next = masked_argmax(self.q(next_obs), allowed_next)  # (members, B)
             next_value = self.q_target(next_obs).gather(2, best_next.unsqueeze(-1)).squeeze(-1)
             y = batch.rewards + cfg.gamma * batch.not_done * next_value
@@ -106,9 +130,10 @@ class DiscreteBCQ(TorchLearner):
         return {"bc_loss": bc_loss.detach(), "q_loss": q_loss.detach(), "q_mean": q_taken.mean().detach()}
 
     @torch.no_grad()
-    def act(self, observations: Mapping[str, np.ndarray]) -> dict[str, int]:
+    def act(self, observations: Mapping[str, np.ndarray], action_masks: Mapping[str, np.ndarray] | None = None) -> dict[str, int]:
+        """Argmax of Q(o, .) over the thresholded available actions (`action_masks`: ``infos[agent]["action_mask"]``)."""
         obs = self._view({a: np.asarray(observations[a])[None] for a in self.agents})
-        allowed, _ = self._allowed(obs)
+        allowed, _ = self._allowed(obs, self._available(action_masks, 1))
         chosen = masked_argmax(self.q(obs), allowed)[:, 0]
         if self.joint_view:
             chosen = self.joint.table[chosen[0]]

@@ -46,7 +46,7 @@ lam = 1 (w/o CD).
 from __future__ import annotations
 
 import copy
-import itertools
+import math
 from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any
@@ -56,7 +56,16 @@ import torch
 import torch.nn.functional as F
 
 from learners.common.base import TorchLearner, pick_device
-from learners.common.discrete import action_counts, bcq_allowed, masked_argmax, masked_max, valid_action_mask
+from learners.common.discrete import (
+    MAX_JOINT_ACTIONS,
+    action_counts,
+    bcq_allowed,
+    enumerate_subteams,
+    masked_argmax,
+    masked_max,
+    subteam_masks,
+    valid_action_mask,
+)
 from learners.common.encoding import JointActions, ObservationEncoder, stack_actions
 from learners.common.networks import StackedMLP, soft_update
 from learners.interface import LearnerSpec
@@ -79,7 +88,7 @@ class CastBCQDiscreteConfig:
     partners: str = "policy"  # Eq. 8's a_-i: "policy" (the partners' current policies, the paper) or "data" (dataset actions)
     counterfactual_from_target: bool = False  # True: Eq. 8 reads the target critics phi' instead of phi (a stabilizer)
     joint_support: bool = False  # True: Eq. 6 candidates (and partners) from a joint behavior classifier; not Algorithm 1 line 5
-    max_joint_actions: int = 4096  # the joint Q enumerates joint actions; refuse larger spaces
+    max_joint_actions: int = MAX_JOINT_ACTIONS  # the joint Q enumerates joint actions; refuse larger spaces
     device: str = "cpu"  # "cpu", "cuda" or "auto"
 
     def __post_init__(self) -> None:
@@ -97,9 +106,12 @@ class CastBCQDiscrete(TorchLearner):
         self.device = pick_device(cfg.device)
         self.generator = torch.Generator().manual_seed(seed)
         counts = action_counts(spec)
+        if math.prod(counts) > cfg.max_joint_actions:  # checked before the table of every joint action is made
+            raise ValueError(
+                f"{math.prod(counts)} joint actions exceed max_joint_actions={cfg.max_joint_actions}; "
+                "learners.cast_bcq_many_discrete never lists joint actions"
+            )
         self.joint = JointActions(counts, self.device)
-        if self.joint.size > cfg.max_joint_actions:
-            raise ValueError(f"{self.joint.size} joint actions exceed max_joint_actions={cfg.max_joint_actions}")
         self.valid = valid_action_mask(counts, self.device)  # (N, A)
         self.encoder = ObservationEncoder(self.agents, spec.observation_spaces, self.device)
         n, width, hidden = len(self.agents), self.encoder.width, tuple(cfg.hidden)
@@ -124,7 +136,7 @@ class CastBCQDiscrete(TorchLearner):
         self.optimizer = torch.optim.Adam(params, lr=cfg.lr)
         self.default = torch.as_tensor(np.array([spec.default_actions[a] for a in self.agents]), device=self.device).long()
         self.own = torch.eye(n, dtype=torch.bool, device=self.device)  # own[i, j]: j is agent i itself
-        self.enumerated_subteams = self._enumerate_subteams(n)
+        self.enumerated_subteams = enumerate_subteams(n, cfg.subteam_samples, cfg.subteams, self.device)
 
     def components(self) -> dict[str, Any]:
         parts = {
@@ -164,27 +176,10 @@ class CastBCQDiscrete(TorchLearner):
         lam = self.config.lam
         return lam * q.min(dim=0).values + (1 - lam) * q.max(dim=0).values
 
-    def _enumerate_subteams(self, n: int) -> torch.Tensor | None:
-        """(N, S, N) masks of every subset of the others, when S = 2^(N-1) <= M; else None (sample)."""
-        if not self.config.subteams:
-            return torch.zeros(n, 1, n, dtype=torch.bool, device=self.device)  # only the empty subteam
-        if 2 ** (n - 1) > self.config.subteam_samples:
-            return None
-        masks = torch.zeros(n, 2 ** (n - 1), n, dtype=torch.bool)
-        for i in range(n):
-            others = [j for j in range(n) if j != i]
-            for s, chosen in enumerate(itertools.product([False, True], repeat=n - 1)):
-                masks[i, s, others] = torch.tensor(chosen)
-        return masks.to(self.device)
-
     def _subteam_masks(self, batch: int) -> torch.Tensor:
         """(N, M, batch, N): which of agent i's teammates are masked to the default action."""
-        if self.enumerated_subteams is not None:
-            n, s, _ = self.enumerated_subteams.shape
-            return self.enumerated_subteams.unsqueeze(2).expand(n, s, batch, n)
         n, m = len(self.agents), self.config.subteam_samples
-        coins = torch.rand(n, m, batch, n, generator=self.generator).to(self.device) < 0.5  # uniform over subsets
-        return coins & ~self.own.view(n, 1, 1, n)
+        return subteam_masks(self.enumerated_subteams, n, m, batch, self.generator, self.device)
 
     def partner_teams(self, stacked_obs: torch.Tensor, actions: torch.Tensor, supported: torch.Tensor | None = None) -> torch.Tensor:
         """(N, batch, N): the joint action agent i scores in Eq. 8 before masking, its own part its dataset action.

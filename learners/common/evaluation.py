@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import inspect
 import os
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -44,7 +46,9 @@ def evaluate(
     `env_id` is a PettingZoo ID or a ``"module:callable"`` entry point, made with `env_kwargs`
     (a dataset's own: ``evaluate(learner, dataset.pettingzoo_env_id, env_kwargs=dataset.env_kwargs)``).
     `record`: a video file (.mp4 or .gif) of the first episode, streamed as it
-    plays. `record_options`: `fps` (default the environment's render_fps),
+    plays. A policy whose `act` takes `action_masks` gets each agent's
+    ``infos[agent]["action_mask"]`` (SMAX) with its observations.
+    `record_options`: `fps` (default the environment's render_fps),
     `every` (keep every K-th frame), `label` (text written into the frames),
     and for MuJoCo `camera` (default the tracking camera), `width`, `height`
     and `shadows` (see `ma_offline_envs.video`).
@@ -52,18 +56,19 @@ def evaluate(
     if episodes < 1:
         raise ValueError(f"episodes must be positive, got {episodes}")
     env = make_parallel_env(env_id, **(env_kwargs or {}))
+    act = _with_action_masks(policy)
     returns, successes = [], []
     reports_success = False
     for k in range(episodes):
         recorder = _Recorder(env_id, env_kwargs, env, record, record_options or {}) if record is not None and k == 0 else None
         episode_env = recorder.env if recorder is not None else env
         try:
-            observations, _ = episode_env.reset(seed=seed + k)
+            observations, infos = episode_env.reset(seed=seed + k)
             if recorder is not None:
                 recorder.capture(force=True)
             total, success = 0.0, False
             while episode_env.agents:
-                actions = policy.act(observations)
+                actions = act(observations, infos)
                 observations, rewards, _, _, infos = episode_env.step(actions)
                 if recorder is not None:
                     recorder.capture()
@@ -78,6 +83,22 @@ def evaluate(
         successes.append(success)
     env.close()
     return EvalResult(returns, successes if reports_success else [])
+
+
+def _with_action_masks(policy: Any) -> Callable[[dict, dict], dict]:
+    """(observations, infos) -> actions: `policy.act`, given the infos' action masks where its `act` takes `action_masks`."""
+    try:
+        takes_masks = "action_masks" in inspect.signature(policy.act).parameters
+    except (TypeError, ValueError):  # no introspectable signature
+        takes_masks = False
+    if not takes_masks:
+        return lambda observations, infos: policy.act(observations)
+
+    def act(observations: dict, infos: Mapping[str, Mapping[str, Any]]) -> dict:
+        masks = {agent: info["action_mask"] for agent, info in infos.items() if "action_mask" in info}
+        return policy.act(observations, action_masks=masks or None)
+
+    return act
 
 
 class _Recorder:

@@ -10,6 +10,7 @@ learners evaluate there), and is byte-identical for the same arguments and seed.
 
 from __future__ import annotations
 
+import inspect
 import os
 import warnings
 from collections.abc import Callable, Mapping
@@ -56,7 +57,8 @@ def create_dataset(
             over the available actions where the environment reports
             ``infos[agent]["action_mask"]``, which the dataset then keeps);
             a joint policy ``(observations, rng) -> {agent: action}``; a trained
-            learner (anything with ``act(observations)``); or a dict agent ->
+            learner (anything with ``act(observations)``, given
+            ``action_masks=`` too where its `act` takes them); or a dict agent ->
             ``"random"`` or ``(observation, rng) -> action`` for a mix of
             per-agent behaviors.
         episodes, seed: episode k resets with the k-th seed drawn from `seed`,
@@ -170,7 +172,10 @@ def _random_action(space: spaces.Space, agent: str) -> Callable[..., Any]:
 
 
 def _joint_policy(policy: Policy, env: ParallelEnv, behavior: str | Mapping[str, str] | None) -> tuple[Callable, dict[str, str]]:
-    """(observations, rng, infos) -> joint action, and each agent's behavior label (only "random" reads the infos' masks)."""
+    """(observations, rng, infos) -> joint action, and each agent's behavior label.
+
+    The infos' masks reach "random" and an object whose `act` takes `action_masks`.
+    """
     agents = list(env.possible_agents)
     if policy == "random" or isinstance(policy, Mapping):
         chosen = {a: "random" for a in agents} if policy == "random" else dict(policy)
@@ -189,9 +194,16 @@ def _joint_policy(policy: Policy, env: ParallelEnv, behavior: str | Mapping[str,
 
     elif callable(getattr(policy, "act", None)):
         derived = {a: type(policy).__name__ for a in agents}
+        try:  # a trained learner for masked actions takes the infos' masks, as in learners.evaluate
+            takes_masks = "action_masks" in inspect.signature(policy.act).parameters
+        except (TypeError, ValueError):
+            takes_masks = False
 
         def act(observations: dict, rng: np.random.Generator, infos: dict) -> dict:
-            return policy.act(observations)
+            if not takes_masks:
+                return policy.act(observations)
+            masks = {a: info["action_mask"] for a, info in infos.items() if "action_mask" in info}
+            return policy.act(observations, action_masks=masks or None)
 
     elif callable(policy):
         derived = {a: getattr(policy, "__name__", "policy") for a in agents}
