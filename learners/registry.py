@@ -1,7 +1,10 @@
 """Learners by name: `make("cast-bcq", spec, **hyperparameters)`.
 
 Built-in learners are listed below; "cast-bcq", "bcq" and "i-bcq" pick their
-discrete- or continuous-action class from the task's action spaces. An
+discrete- or continuous-action class from the task's action spaces, and
+"cast-bcq" on a discrete task with more than `MAX_JOINT_ACTIONS` = 4096 joint
+actions (SMAX) picks `learners.cast_bcq_many_discrete`, which never lists
+them ("cast-bcq-many" names that class on any discrete task). An
 installed package adds its own through the entry-point group
 ``ma_offline_envs.learners``, e.g. in its pyproject::
 
@@ -17,12 +20,14 @@ from __future__ import annotations
 import difflib
 import importlib
 import inspect
+import math
 from collections.abc import Callable
 from importlib.metadata import entry_points
 from typing import Any
 
 from gymnasium import spaces
 
+from learners.common.discrete import MAX_JOINT_ACTIONS
 from learners.interface import LearnerSpec
 
 ENTRY_POINT_GROUP = "ma_offline_envs.learners"
@@ -32,8 +37,12 @@ class LearnerOptionError(TypeError, ValueError):
     """A learner asked for with options it does not take: a TypeError as Python has it, a bad value for the CLI."""
 
 
-def _by_action_space(discrete: str | None, continuous: str | None) -> Callable[..., Any]:
-    """A factory that picks the discrete-action or the continuous-action class from the spec's action spaces."""
+def _by_action_space(discrete: str | None, continuous: str | None, many_discrete: str | None = None) -> Callable[..., Any]:
+    """A factory that picks the discrete-action or the continuous-action class from the spec's action spaces.
+
+    `many_discrete`: the class for discrete tasks with more than `MAX_JOINT_ACTIONS`
+    joint actions, where `discrete` would enumerate them (SMAX); None keeps `discrete`.
+    """
 
     def factory(spec: LearnerSpec, seed: int = 0, **hyperparameters: Any) -> Any:
         kinds = {type(space) for space in spec.action_spaces.values()}
@@ -42,23 +51,37 @@ def _by_action_space(discrete: str | None, continuous: str | None) -> Callable[.
             have = ", ".join(sorted(k.__name__ for k in kinds))
             offers = " and ".join(kind for kind, t in (("Discrete", discrete), ("Box", continuous)) if t)
             raise LearnerOptionError(f"this learner is built for {offers} actions (all agents alike); this task has {have}")
-        if target == discrete and "preset" in hyperparameters:
+        if target == discrete and many_discrete is not None and _joint_actions(spec) > MAX_JOINT_ACTIONS:
+            target = many_discrete
+        cls = _load(target)
+        if "preset" in hyperparameters and "preset" not in inspect.signature(cls).parameters:
             raise LearnerOptionError(
-                "presets are for the continuous-action learners; the discrete ones take their defaults and named hyperparameters"
+                "presets are for the continuous-action learners and the discrete ones that scale to many agents "
+                "(i-bcq, icq-ma, cast-bcq-many); this one takes its defaults and named hyperparameters"
             )
-        return _load(target)(spec, seed=seed, **hyperparameters)
+        return cls(spec, seed=seed, **hyperparameters)
 
-    factory.__doc__ = f"Discrete actions: {discrete}; Box actions: {continuous}."
+    many = f"; more than {MAX_JOINT_ACTIONS} joint actions: {many_discrete}" if many_discrete else ""
+    factory.__doc__ = f"Discrete actions: {discrete}{many}; Box actions: {continuous}."
     return factory
 
 
+def _joint_actions(spec: LearnerSpec) -> int:
+    return math.prod(int(spec.action_spaces[a].n) for a in spec.agents)
+
+
 BUILTIN: dict[str, Callable[..., Any]] = {
-    "cast-bcq": _by_action_space("learners.cast_bcq_discrete:CastBCQDiscrete", "learners.cast_bcq_continuous:CastBCQContinuous"),
+    "cast-bcq": _by_action_space(
+        "learners.cast_bcq_discrete:CastBCQDiscrete",
+        "learners.cast_bcq_continuous:CastBCQContinuous",
+        many_discrete="learners.cast_bcq_many_discrete:CastBCQManyDiscrete",
+    ),
+    "cast-bcq-many": _by_action_space("learners.cast_bcq_many_discrete:CastBCQManyDiscrete", None),
     "bcq": _by_action_space("learners.bcq_discrete:CentralizedBCQDiscrete", "learners.bcq_continuous:CentralizedBCQContinuous"),
     "i-bcq": _by_action_space("learners.bcq_discrete:IndependentBCQDiscrete", "learners.bcq_continuous:IndependentBCQContinuous"),
     "i-icq": _by_action_space("learners.icq_discrete:IndependentICQDiscrete", None),
     "mabcq": _by_action_space(None, "learners.mabcq:MABCQ"),
-    "icq-ma": _by_action_space(None, "learners.icq_ma:ICQMA"),
+    "icq-ma": _by_action_space("learners.icq_ma_discrete:ICQMADiscrete", "learners.icq_ma:ICQMA"),
     # the offline MARL baselines of today's comparisons (issue 12)
     "bc": _by_action_space("learners.bc:BCDiscrete", "learners.bc:BCContinuous"),
     "matd3bc": _by_action_space(None, "learners.matd3bc:MATD3BC"),
