@@ -374,33 +374,10 @@ def _add_medium_replay(task: str, partition: str, version: int = 0, medium: str 
     )
 
 
-def _add_revision(task: str, partition: str, revision: str, version: int) -> None:
-    """Register version `version` of the datasets that use a policy the task's `revision` pick replaced.
-
-    ``select_policies.py --revision r1`` ships only the levels whose pick changed
-    (``hopper-medium-r1``); a kind is bumped only if it reads one of them.
-    """
-    picks = {
-        level: f"{policy_name(task, level)}-{revision}"
-        for level in LEVELS
-        if (POLICY_DIR / f"{policy_name(task, level)}-{revision}.json").is_file()
-    }
-    for kind in ("medium-expert", *LEVELS):
-        if set(picks) & ({kind} if kind in LEVELS else set(LEVELS)):
-            _add_mamujoco(task, partition, kind, version, picks)
-    if "medium" in picks:
-        _add_medium_replay(task, partition, version, picks["medium"])
-
-
-# Later picks of a task's policies, each with the dataset version its datasets take.
-REVISIONS = {"hopper": ("r1", 1)}
-
 for _task, (_, _partition) in MAMUJOCO_TASKS.items():
     for _kind in MAMUJOCO_KINDS:
         _add_mamujoco(_task, _partition, _kind)
     _add_medium_replay(_task, _partition)
-    if _task in REVISIONS:
-        _add_revision(_task, _partition, *REVISIONS[_task])
 
 
 def policies_shipped(task: str) -> bool:
