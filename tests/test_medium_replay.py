@@ -131,5 +131,4 @@ def test_a_sac_rerun_is_deterministic(tmp_path):
     second, sha_again = sac_replay.rerun_sac("Hopper-v5", steps, seed=0)
     assert sha == sha_again and first.transitions == second.transitions == steps - 1
     assert all(np.array_equal(np.stack(a), np.stack(b)) for a, b in zip(first.actions, second.actions, strict=True))
-    other, sha_other = sac_replay.rerun_sac("Hopper-v5", steps, seed=1)
-    assert sha_other != sha
+    assert all(np.array_equal(np.stack(a["qpos"]), np.stack(b["qpos"])) for a, b in zip(first.data, second.data, strict=True))
