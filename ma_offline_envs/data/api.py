@@ -145,8 +145,19 @@ def _build(recipe: Recipe, seed: int | None, target_id: str, root: PathLike | No
         data = recipe.build(seed, count, advance)
     finally:
         close()
-    joint = gym.make(recipe.env_id).unwrapped
-    defaults = {a: np.asarray(default_action(joint.parallel_env, a)).tolist() for a in joint.agents}
+    if recipe.env_id is not None:
+        parallel = gym.make(recipe.env_id).unwrapped.parallel_env
+        spaces_kwargs = {}
+    else:  # no Gymnasium joint view (SMAX): the spaces come from the PettingZoo environment itself
+        from ma_offline_envs.envs import make_parallel_env
+
+        parallel = make_parallel_env(recipe.pettingzoo_env_id, **recipe.env_kwargs)
+        agents = list(parallel.possible_agents)
+        spaces_kwargs = {
+            "observation_space": gym.spaces.Dict({a: parallel.observation_space(a) for a in agents}),
+            "action_space": gym.spaces.Dict({a: parallel.action_space(a) for a in agents}),
+        }
+    defaults = {a: np.asarray(default_action(parallel, a)).tolist() for a in parallel.possible_agents}
     return storage.write_dataset(
         target_id,
         data,
@@ -154,7 +165,7 @@ def _build(recipe: Recipe, seed: int | None, target_id: str, root: PathLike | No
         pettingzoo_env_id=recipe.pettingzoo_env_id,
         algorithm_name=recipe.algorithm_name,
         description=recipe.description,
-        state_space=joint.state_space,
+        state_space=parallel.state_space,
         default_actions=defaults,
         recipe={
             "id": recipe.dataset_id,
@@ -167,6 +178,7 @@ def _build(recipe: Recipe, seed: int | None, target_id: str, root: PathLike | No
         env_kwargs=recipe.env_kwargs,
         root=root,
         overwrite=force,
+        **spaces_kwargs,
         **_split_references(recipe),
     )
 

@@ -32,7 +32,7 @@ class Recipe:
 
     dataset_id: str
     description: str
-    env_id: str  # the Gymnasium joint-MDP ID stored in Minari's env_spec
+    env_id: str | None  # the Gymnasium joint-MDP ID stored in Minari's env_spec; None where there is none (SMAX)
     pettingzoo_env_id: str  # the same environment in PettingZoo's registry
     algorithm_name: str
     episodes: int | None  # None: as many as the recipe makes (medium-replay: the episodes of a SAC run)
@@ -420,3 +420,141 @@ for _task, _partitions in MORE_PARTITIONS.items():
         for _kind in MAMUJOCO_KINDS:
             _add_mamujoco(_task, _partition, _kind)
         _add_medium_replay(_task, _partition)
+
+
+# --- SMAX (the optional extra `smax`) ---------------------------------------
+# Maps whose IPPO behavior policies are trained by datasets/behavior/train_ippo_smax.py; a map's datasets are known IDs
+# only once its policies ship (`smax_policies_shipped`).
+SMAX_DATASET_MAPS = ("3s_vs_3z", "2s3z", "10m_vs_11m")
+SMAX_EPISODES = 3000
+SMAX_MAX_CYCLES = 100  # the environment's default step limit, recorded in every dataset's env_kwargs
+SMAX_KINDS = ("medium-expert", *LEVELS)
+
+
+def smax_policy_name(map_name: str, level: str) -> str:
+    """The shipped files' stem, e.g. ``smax-3s_vs_3z-expert``; `RANDOM` names the card of uniform available actions."""
+    if level not in (*LEVELS, RANDOM):
+        raise ValueError(f"unknown behavior level {level!r}; levels are {[*LEVELS, RANDOM]}")
+    return f"smax-{map_name}-{'random' if level == RANDOM else level}"
+
+
+def smax_policies_shipped(map_name: str) -> bool:
+    """Whether the map's medium and expert policies ship with this package (its datasets are known IDs only then)."""
+    return all((POLICY_DIR / f"{smax_policy_name(map_name, level)}.json").is_file() for level in LEVELS)
+
+
+def smax_episodes(
+    map_name: str,
+    kind: str,
+    seed: int,
+    episodes: int,
+    progress: Progress = lambda: None,
+    *,
+    policy_files: dict[str, str] | None = None,
+    max_cycles: int = SMAX_MAX_CYCLES,
+) -> list[Episode]:
+    """The episodes of ``smax/<map>-<kind>-vN``, recorded through the PettingZoo environment (jaxmarl for the env only).
+
+    ``medium-expert`` draws every ally's level per episode, independently and
+    balanced over all 2^N assignments (`balanced_assignments`); ``medium`` and
+    ``expert`` give every ally that level. An ally samples its level's IPPO
+    actor over its available actions, run in numpy on its observation, with the
+    episode's generator (seeded by the episode's seed). `policy_files` maps a
+    level to its actor file (default: the shipped ones).
+    """
+    from ma_offline_envs.smax import parallel_env
+    from ma_offline_envs.smax.policy import load_smax_policy
+
+    env = parallel_env(map_name, max_cycles=max_cycles)
+    agents = list(env.possible_agents)
+    if kind == "medium-expert":
+        schedule = np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(1,)))  # independent of the episode seeds
+        behaviors = balanced_assignments(agents, LEVELS, episodes, schedule)
+    elif kind in LEVELS:
+        behaviors = [dict.fromkeys(agents, kind)] * episodes
+    else:
+        raise ValueError(f"unknown SMAX dataset kind {kind!r}; kinds are {list(SMAX_KINDS)}")
+    files = policy_files or {level: str(POLICY_DIR / f"{smax_policy_name(map_name, level)}.safetensors") for level in LEVELS}
+    actors = {level: load_smax_policy(files[level]) for level in {level for b in behaviors for level in b.values()}}
+
+    def joint_policy(labels: dict[str, str]) -> Callable[[dict, np.random.Generator], dict]:
+        groups = {level: np.array([i for i, a in enumerate(agents) if labels[a] == level]) for level in set(labels.values())}
+
+        def act(observations: dict, rng: np.random.Generator) -> dict:
+            uniforms = rng.random(len(agents))  # one draw per ally and step, whatever the assignment
+            obs = np.stack([observations[a] for a in agents])
+            masks = np.stack([env.action_mask(a) for a in agents])
+            actions = np.empty(len(agents), dtype=np.int64)
+            for level, index in groups.items():
+                actions[index] = actors[level].act(obs[index], index, masks[index], uniforms[index])
+            return {a: int(actions[i]) for i, a in enumerate(agents)}
+
+        return act
+
+    return collect(env, ((b, joint_policy(b)) for b in behaviors), episode_seeds(seed, episodes), progress)
+
+
+def _smax_references(map_name: str) -> dict[str, float]:
+    """Ours from the shipped cards: uniform available actions' and the expert behavior policy's mean returns and win rates."""
+    random_card, expert_card = (shipped_card(smax_policy_name(map_name, level)) for level in (RANDOM, "expert"))
+    return {
+        "ref_min_score": float(random_card["evaluation"]["return_mean"]),
+        "ref_max_score": float(expert_card["evaluation"]["return_mean"]),
+        "random_win_rate": float(random_card["evaluation"]["win_rate"]),
+        "expert_win_rate": float(expert_card["evaluation"]["win_rate"]),
+    }
+
+
+def smax_recipe(
+    map_name: str, kind: str, version: int = 0, *, policy_files: dict[str, str] | None = None, max_cycles: int = SMAX_MAX_CYCLES
+) -> Recipe:
+    """The recipe of ``smax/<map>-<kind>-v<version>`` (`policy_files` and `max_cycles` other than the shipped ones: for tests)."""
+    levels = list(LEVELS) if kind == "medium-expert" else [kind]
+    stems = {level: smax_policy_name(map_name, level) for level in levels}
+    files = policy_files or {level: f"ma_offline_envs/policies/{stems[level]}.safetensors" for level in levels}
+    head = f"SMAX {map_name} (JaxMARL's heuristic enemy): {SMAX_EPISODES} episodes of up to {max_cycles} steps"
+    policy = "IPPO actor (parameter-shared MLP), sampled over the available actions"
+    if kind == "medium-expert":
+        description = (
+            f"{head} from uncoordinated behavior: each episode assigns every ally medium or expert independently, "
+            f"all assignments equally often; an ally acts by its level's {policy}."
+        )
+    else:
+        description = f"{head} in which every ally acts by the {kind} {policy}."
+
+    def input_files() -> dict[str, str]:
+        from ma_offline_envs.data.storage import file_sha256
+
+        return {name: file_sha256(POLICY_DIR.parent.parent / name if policy_files is None else name) for name in files.values()}
+
+    return Recipe(
+        dataset_id=f"smax/{map_name}-{kind}-v{version}",
+        description=description,
+        env_id=None,
+        pettingzoo_env_id=f"ma_offline_envs/smax-{map_name}-v0",
+        algorithm_name=f"IPPO ({'medium or expert per ally' if kind == 'medium-expert' else kind})",
+        episodes=SMAX_EPISODES,
+        build=functools.partial(
+            smax_episodes,
+            map_name,
+            kind,
+            policy_files=None if policy_files is None else {level: str(path) for level, path in policy_files.items()},
+            max_cycles=max_cycles,
+        ),
+        reference_scores=functools.partial(_smax_references, map_name),
+        params={
+            "map_name": map_name,
+            "max_cycles": max_cycles,
+            "behavior_policies": dict(files),
+            "action_sampling": "the actor's softmax over the available actions, inverse CDF of one uniform per ally and step",
+            "assignment": "balanced over all per-agent assignments, shuffled in blocks" if kind == "medium-expert" else "coordinated",
+        },
+        env_kwargs={"max_cycles": max_cycles},
+        input_files=input_files,
+    )
+
+
+for _map in SMAX_DATASET_MAPS:
+    if smax_policies_shipped(_map):
+        for _kind in SMAX_KINDS:
+            _add(smax_recipe(_map, _kind))
