@@ -6,6 +6,7 @@ Needs the optional extra `smax`; one tiny IPPO run (a few updates on 3s_vs_3z, t
 import dataclasses
 import importlib.util
 import json
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -37,6 +38,7 @@ def load_script(name: str):
     """A script of datasets/behavior (not a package)."""
     spec = importlib.util.spec_from_file_location(name, ROOT / "datasets" / "behavior" / f"{name}.py")
     module = importlib.util.module_from_spec(spec)
+    sys.modules[name] = module  # its dataclasses look their module up there
     spec.loader.exec_module(module)
     return module
 

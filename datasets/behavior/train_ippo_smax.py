@@ -276,6 +276,8 @@ def train(config: Config, run_dir: Path, log: bool = True) -> list[dict[str, Any
     if records and state_path.is_file():
         params, opt_state = flax.serialization.from_bytes((params, opt_state), state_path.read_bytes())
         start, wall, cpu = records[-1]["update"], records[-1]["wall_s"], records[-1]["cpu_s"]
+    if start >= config.updates:
+        return records
     key = jax.random.fold_in(jax.random.PRNGKey(config.seed), start)  # a resumed run draws new keys from its update count
     key, reset_key = jax.random.split(key)
     env = trainer.reset(reset_key)
