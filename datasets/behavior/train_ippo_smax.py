@@ -312,12 +312,11 @@ def train(config: Config, run_dir: Path, log: bool = True) -> list[dict[str, Any
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     for field in dataclasses.fields(Config):
-        kind = field.type if field.name != "hidden" else "tuple"
-        if kind == "tuple":
-            parser.add_argument("--hidden", type=int, nargs="+", default=list(field.default))
+        flag = f"--{field.name.replace('_', '-')}"
+        if field.name == "hidden":
+            parser.add_argument(flag, type=int, nargs="+", default=list(field.default))
         else:
-            caster = {"int": int, "float": float, "str": str}[kind]
-            parser.add_argument(f"--{field.name.replace('_', '-')}", dest=field.name, type=caster, default=field.default)
+            parser.add_argument(flag, dest=field.name, type={"int": int, "float": float, "str": str}[field.type], default=field.default)
     parser.add_argument("--map", dest="map_name", default=Config.map_name, help="alias of --map-name")
     parser.add_argument("--out", type=Path, default=None, help="run folder (default datasets/behavior/runs/smax-<map>-seed<seed>)")
     args = vars(parser.parse_args())
