@@ -2,15 +2,14 @@
 
 from __future__ import annotations
 
-import inspect
 import os
-from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 
 from ma_offline_envs import make_parallel_env  # importing ma_offline_envs registers the environments
+from ma_offline_envs.data.create import act_with_action_masks
 
 
 @dataclass(frozen=True)
@@ -56,7 +55,7 @@ def evaluate(
     if episodes < 1:
         raise ValueError(f"episodes must be positive, got {episodes}")
     env = make_parallel_env(env_id, **(env_kwargs or {}))
-    act = _with_action_masks(policy)
+    act = act_with_action_masks(policy)
     returns, successes = [], []
     reports_success = False
     for k in range(episodes):
@@ -83,22 +82,6 @@ def evaluate(
         successes.append(success)
     env.close()
     return EvalResult(returns, successes if reports_success else [])
-
-
-def _with_action_masks(policy: Any) -> Callable[[dict, dict], dict]:
-    """(observations, infos) -> actions: `policy.act`, given the infos' action masks where its `act` takes `action_masks`."""
-    try:
-        takes_masks = "action_masks" in inspect.signature(policy.act).parameters
-    except (TypeError, ValueError):  # no introspectable signature
-        takes_masks = False
-    if not takes_masks:
-        return lambda observations, infos: policy.act(observations)
-
-    def act(observations: dict, infos: Mapping[str, Mapping[str, Any]]) -> dict:
-        masks = {agent: info["action_mask"] for agent, info in infos.items() if "action_mask" in info}
-        return policy.act(observations, action_masks=masks or None)
-
-    return act
 
 
 class _Recorder:

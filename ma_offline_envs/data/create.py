@@ -171,6 +171,22 @@ def _random_action(space: spaces.Space, agent: str) -> Callable[..., Any]:
     raise ValueError(f"policy 'random' draws from Discrete or bounded Box spaces; {agent} has {space}")
 
 
+def act_with_action_masks(policy: Any) -> Callable[[dict, Mapping[str, Mapping[str, Any]]], dict]:
+    """(observations, infos) -> actions: `policy.act`, given the infos' action masks where its `act` takes `action_masks`."""
+    try:
+        takes_masks = "action_masks" in inspect.signature(policy.act).parameters
+    except (TypeError, ValueError):  # no introspectable signature
+        takes_masks = False
+    if not takes_masks:
+        return lambda observations, infos: policy.act(observations)
+
+    def act(observations: dict, infos: Mapping[str, Mapping[str, Any]]) -> dict:
+        masks = {agent: info["action_mask"] for agent, info in infos.items() if "action_mask" in info}
+        return policy.act(observations, action_masks=masks or None)
+
+    return act
+
+
 def _joint_policy(policy: Policy, env: ParallelEnv, behavior: str | Mapping[str, str] | None) -> tuple[Callable, dict[str, str]]:
     """(observations, rng, infos) -> joint action, and each agent's behavior label.
 
@@ -194,16 +210,10 @@ def _joint_policy(policy: Policy, env: ParallelEnv, behavior: str | Mapping[str,
 
     elif callable(getattr(policy, "act", None)):
         derived = {a: type(policy).__name__ for a in agents}
-        try:  # a trained learner for masked actions takes the infos' masks, as in learners.evaluate
-            takes_masks = "action_masks" in inspect.signature(policy.act).parameters
-        except (TypeError, ValueError):
-            takes_masks = False
+        learner_act = act_with_action_masks(policy)
 
         def act(observations: dict, rng: np.random.Generator, infos: dict) -> dict:
-            if not takes_masks:
-                return policy.act(observations)
-            masks = {a: info["action_mask"] for a, info in infos.items() if "action_mask" in info}
-            return policy.act(observations, action_masks=masks or None)
+            return learner_act(observations, infos)
 
     elif callable(policy):
         derived = {a: getattr(policy, "__name__", "policy") for a in agents}
