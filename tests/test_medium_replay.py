@@ -2,6 +2,7 @@
 
 import importlib.util
 import warnings
+from pathlib import Path
 
 import gymnasium
 import numpy as np
@@ -9,12 +10,13 @@ import pytest
 
 import ma_offline_envs
 from ma_offline_envs.behavior import shipped_card
-from ma_offline_envs.data import recipes, sac_replay
+from ma_offline_envs.data import recipes, sac_replay, storage
 from ma_offline_envs.data.card import card_rows
 from ma_offline_envs.data.sac_replay import RecordSimulation, RerunDivergedWarning, SimulationStream, partition_episodes
 from ma_offline_envs.mamujoco import action_indices, parallel_env
 
 HAS_SBX = importlib.util.find_spec("sbx") is not None
+ROOT = Path(__file__).resolve().parents[1]
 
 
 def record_random_run(scenario: str, episodes: int, steps: int, seed: int = 0) -> tuple[SimulationStream, list]:
@@ -80,13 +82,13 @@ def test_the_cache_round_trips_and_a_rerun_that_does_not_reproduce_says_so(tmp_p
         return stream, "a" * 64
 
     monkeypatch.setattr(sac_replay, "rerun_sac", fake_rerun)
-    with pytest.warns(RerunDivergedWarning, match="equivalent run"):
-        _, sha = sac_replay.medium_replay_stream("Hopper-v5", 100, 0, "b" * 64)
-    assert sha == "a" * 64
+    with pytest.warns(RerunDivergedWarning, match="another run of the same recipe"):
+        _, sha, recorded_by = sac_replay.medium_replay_stream("Hopper-v5", 100, 0, "b" * 64)
+    assert sha == "a" * 64 and recorded_by == sac_replay.RERUN
     with warnings.catch_warnings():
         warnings.simplefilter("error", RerunDivergedWarning)
-        first, _ = sac_replay.medium_replay_stream("Hopper-v5", 100, 0, "a" * 64)
-        again, sha_again = sac_replay.medium_replay_stream("Hopper-v5", 100, 0, "a" * 64)
+        first, _, _ = sac_replay.medium_replay_stream("Hopper-v5", 100, 0, "a" * 64)
+        again, sha_again, _ = sac_replay.medium_replay_stream("Hopper-v5", 100, 0, "a" * 64)
     assert calls == [100, 100] and sha_again == "a" * 64 and len(list(tmp_path.rglob("*.npz"))) == 2  # the third read the cache
     assert [len(x) for x in first.actions] == [len(x) for x in again.actions] == [len(x) for x in stream.actions]
     assert all(np.array_equal(np.stack(x), np.stack(y)) for x, y in zip(first.actions, again.actions, strict=True))
@@ -110,6 +112,60 @@ def test_a_build_records_whether_the_rerun_reproduced_the_medium_policy(tmp_path
     assert recipe["episodes"] == data.num_episodes
     rows = dict(card_rows(data))
     assert rows["SAC rerun reproduced the medium policy"].startswith("no")
+
+
+def same_stream(a: SimulationStream, b: SimulationStream) -> bool:
+    return (
+        [len(x) for x in a.actions] == [len(x) for x in b.actions]
+        and all(np.array_equal(np.stack(x), np.stack(y)) for x, y in zip(a.actions, b.actions, strict=True))
+        and all(np.array_equal(np.stack(x[f]), np.stack(y[f])) for x, y in zip(a.data, b.data, strict=True) for f in sac_replay.DATA_FIELDS)
+        and (a.rewards, a.terminations, a.truncations) == (b.rewards, b.terminations, b.truncations)
+    )
+
+
+def test_a_training_recording_builds_medium_replay_without_a_rerun(tmp_path, monkeypatch):
+    """The training run's own recording, cut at the medium step, is the build's stream, and the notes say so."""
+    monkeypatch.setenv("MA_OFFLINE_CACHE", str(tmp_path / "cache"))
+    monkeypatch.setenv("MINARI_DATASETS_PATH", str(tmp_path / "datasets"))
+    card = shipped_card("hopper-medium")
+    stream, _ = record_random_run("Hopper", episodes=3, steps=10)
+    sac_replay.save_training_stream(tmp_path / "simulation.npz", stream)
+
+    def no_rerun(*args, **kwargs):
+        raise AssertionError("a cached training recording must spare the rerun")
+
+    monkeypatch.setattr(sac_replay, "rerun_sac", no_rerun)
+    steps = 15  # a cut inside the second episode: 14 transitions
+    sac_replay.seed_cache_from_training(tmp_path / "simulation.npz", "Hopper-v5", steps, card["seed"], card["sha256"])
+    card["training_steps"] = steps  # a copy: the recipe reads the card at build time
+    real_card = recipes.shipped_card
+    monkeypatch.setattr(recipes, "shipped_card", lambda name: card if name == "hopper-medium" else real_card(name))
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", RerunDivergedWarning)
+        data = ma_offline_envs.load_dataset("mamujoco/hopper-3x1/medium-replay-v0", progress=False)
+    stream.keep_first(steps - 1)
+    assert data.num_transitions == steps - 1 == stream.transitions and data.num_episodes == 2
+    notes = data.metadata["ma_offline_envs"]["recipe"]["build_notes"]["sac_rerun"]
+    assert notes == {"actor_sha256": card["sha256"], "reproduces_shipped_medium": True, "recorded_by": "training"}
+
+
+@pytest.mark.skipif(not HAS_SBX, reason="needs the train extra (sbx)")
+def test_train_sac_records_what_a_rerun_repeats(tmp_path, monkeypatch):
+    """train_sac.py's recording, cut at a checkpoint past the warm-up, is the rerun's stream, and the actor is the file."""
+    warnings.filterwarnings("ignore")
+    monkeypatch.setenv("MA_OFFLINE_CACHE", str(tmp_path / "cache"))
+    spec = importlib.util.spec_from_file_location("train_sac", ROOT / "datasets" / "behavior" / "train_sac.py")
+    train_sac = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(train_sac)
+    steps = sac_replay.SAC_LEARNING_STARTS + 10
+    args = ["--task", "Hopper-v5", "--steps", str(steps + 5), "--seed", "2", "--checkpoint-every", str(steps)]
+    train_sac.main([*args, "--eval-episodes", "1", "--out", str(tmp_path)])
+    run = tmp_path / "Hopper-v5-seed2"
+    actor = storage.file_sha256(run / f"actor_{steps:07d}.safetensors")
+    sac_replay.seed_cache_from_training(run / train_sac.SIMULATION_FILE, "Hopper-v5", steps, 2, actor)
+    recorded, sha, recorded_by = sac_replay.medium_replay_stream("Hopper-v5", steps, 2, actor)
+    rerun, rerun_sha = sac_replay.rerun_sac("Hopper-v5", steps, seed=2)
+    assert recorded_by == "training" and sha == rerun_sha == actor and same_stream(recorded, rerun)
 
 
 def test_medium_replay_recipes_name_the_medium_policy_and_have_no_seed_variants():

@@ -19,7 +19,7 @@ its action noise) in the multi-agent environment the datasets use; the
 uniformly random behavior gets a card too (``<task>-random.json``), since its
 return is the datasets' ``ref_min_score``.
 
-    python datasets/behavior/select_policies.py [--episodes 100] [--screen-episodes 30] [--revision r1] [TASK ...]
+    python datasets/behavior/select_policies.py [--episodes 100] [--screen-episodes 30] [--revision r1 [--seed 1]] [TASK ...]
 
 A dataset's recipe names the policy files it is made from and records their
 sha256, so a new pick for a task whose datasets exist ships under a revision
@@ -54,6 +54,7 @@ from ma_offline_envs.behavior import (  # noqa: E402
 from ma_offline_envs.data.collect import episode_seeds  # noqa: E402
 from ma_offline_envs.data.lockstep import rollout_mamujoco  # noqa: E402
 from ma_offline_envs.data.recipes import SCENARIOS, evaluation_partition  # noqa: E402
+from ma_offline_envs.data.sac_replay import seed_cache_from_training  # noqa: E402
 from ma_offline_envs.mamujoco import action_indices  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -64,9 +65,14 @@ SCREEN_SEED = 20_000  # the screening episodes' seeds: SCREEN_SEED + i on the si
 MEDIUM_TARGET, MEDIUM_RANGE = 0.4, (1 / 3, 1 / 2)
 
 
-def read_run(task: str) -> tuple[dict[str, Any], list[dict[str, Any]]] | None:
+def run_dir(task: str, seed: int = 0) -> Path:
+    """Where ``train_sac.py --seed`` writes a task's run."""
+    return RUNS / f"{TASKS[task]}-seed{seed}"
+
+
+def read_run(task: str, seed: int = 0) -> tuple[dict[str, Any], list[dict[str, Any]]] | None:
     """(config, checkpoint records) of a finished run; None while it is still training."""
-    run = RUNS / f"{TASKS[task]}-seed0"
+    run = run_dir(task, seed)
     log, config_path = run / "checkpoints.jsonl", run / "config.json"
     if not log.is_file() or not config_path.is_file():
         return None
@@ -77,11 +83,11 @@ def read_run(task: str) -> tuple[dict[str, Any], list[dict[str, Any]]] | None:
     return config, records
 
 
-def screen(task: str, records: list[dict[str, Any]], episodes: int) -> list[dict[str, Any]]:
+def screen(task: str, records: list[dict[str, Any]], episodes: int, seed: int = 0) -> list[dict[str, Any]]:
     """Each checkpoint record with ``screen_mean``/``screen_std``: its shipped actor's deterministic return."""
     import gymnasium as gym
 
-    run = RUNS / f"{TASKS[task]}-seed0"
+    run = run_dir(task, seed)
     env = gym.make(TASKS[task])
     low, high = env.action_space.low, env.action_space.high
     no_noise = np.random.default_rng(0)  # act() takes a generator; with noise_std=0 it draws nothing
@@ -155,7 +161,7 @@ def ship(
     screen_episodes: int,
     name: str,
 ) -> dict[str, Any]:
-    source = RUNS / f"{TASKS[task]}-seed0" / f"actor_{record['step']:07d}.safetensors"
+    source = run_dir(task, config["seed"]) / f"actor_{record['step']:07d}.safetensors"
     target = POLICY_DIR / f"{name}.safetensors"
     shutil.copyfile(source, target)
     import gymnasium as gym
@@ -264,15 +270,18 @@ def main(argv: list[str] | None = None) -> None:
         help="ship as <task>-<level>-REVISION (e.g. r1) beside the files that older dataset versions were built from, "
         "leaving those untouched; a level whose pick has the shipped file's bytes is not shipped again",
     )
+    parser.add_argument("--seed", type=int, default=0, help="pick from the run of train_sac.py --seed SEED")
     args = parser.parse_args(argv)
+    if args.seed != 0 and not args.revision:
+        parser.error("a run of another seed replaces a task's shipped policies: ship it under a --revision")
     CARDS.mkdir(parents=True, exist_ok=True)
     for task in args.tasks:
-        run = read_run(task)
+        run = read_run(task, args.seed)
         if run is None:
             print(f"{task}: training not finished, skipped", flush=True)
             continue
         config, records = run
-        records = screen(task, records, args.screen_episodes)
+        records = screen(task, records, args.screen_episodes, args.seed)
         medium, expert = select(records, config["steps"])
         rule = (
             f"deterministic return over {args.screen_episodes} screening episodes closest to {MEDIUM_TARGET:.0%} of the "
@@ -281,12 +290,17 @@ def main(argv: list[str] | None = None) -> None:
         cards = []
         for level, record, why in (("expert", expert, "the final checkpoint"), ("medium", medium, rule)):
             name = policy_name(task, level) + (f"-{args.revision}" if args.revision else "")
-            source = RUNS / f"{TASKS[task]}-seed0" / f"actor_{record['step']:07d}.safetensors"
+            source = run_dir(task, args.seed) / f"actor_{record['step']:07d}.safetensors"
             shipped = POLICY_DIR / f"{policy_name(task, level)}.safetensors"
             if args.revision and shipped.is_file() and sha256(shipped) == sha256(source):
                 print(f"{task} {level}: the pick (step {record['step']}) is the shipped {shipped.name}, byte for byte: not shipped again")
                 continue
             cards.append(ship(task, level, record, config, why, args.episodes, args.screen_episodes, name))
+        simulation = run_dir(task, args.seed) / "simulation.npz"
+        shipped_medium = next((card for card in cards if card.get("level") == "medium"), None)
+        if shipped_medium and simulation.is_file():  # medium-replay from the run's own recording: no rerun on this machine
+            cached = seed_cache_from_training(simulation, TASKS[task], medium["step"], args.seed, shipped_medium["sha256"])
+            print(f"{task}: cached the replay up to step {medium['step']} from the training run's recording ({cached})")
         if not args.revision:  # uniform actions do not change with a revision
             cards.append(ship_random(task, args.episodes))
         for card in cards:

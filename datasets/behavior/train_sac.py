@@ -13,7 +13,10 @@ An uninterrupted run is deterministic on a given CPU (a rerun reproduces every
 checkpoint's bytes), which the medium-replay datasets rely on: their recipe
 reruns this run to the medium checkpoint and checks the actor's sha256. A
 resumed run is not (the environment's generator restarts unseeded), so a
-policy meant for medium-replay must come from a run that never resumed.
+policy meant for medium-replay must come from a run that never resumed. An
+uninterrupted run also saves what it simulated (``simulation.npz``, MuJoCo's
+data at every step), and ``select_policies.py`` caches the medium pick's
+replay from it, so that this machine builds medium-replay without rerunning.
 
 Usage (one single-thread process; see datasets/README.md)::
 
@@ -43,7 +46,15 @@ from sbx import SAC  # noqa: E402
 from stable_baselines3.common.callbacks import BaseCallback  # noqa: E402
 
 # The SAC settings and the actor export live in the package: the medium-replay recipe reruns this run with them.
-from ma_offline_envs.data.sac_replay import SAC_LEARNING_STARTS, export_actor, make_sac  # noqa: E402
+from ma_offline_envs.data.sac_replay import (  # noqa: E402
+    SAC_LEARNING_STARTS,
+    RecordSimulation,
+    export_actor,
+    make_sac,
+    save_training_stream,
+)
+
+SIMULATION_FILE = "simulation.npz"  # what an uninterrupted run recorded: its medium-replay data, without a rerun
 
 
 def numpy_actor(tensors: dict[str, np.ndarray], obs: np.ndarray) -> np.ndarray:
@@ -124,13 +135,14 @@ def main(argv: list[str] | None = None) -> None:
 
     out = args.out / f"{args.task}-seed{args.seed}"
     out.mkdir(parents=True, exist_ok=True)
-    env = gym.make(args.task)
     if (out / "model.zip").exists():
+        env = gym.make(args.task)
         model = SAC.load(out / "model.zip", env=env)
         model.load_replay_buffer(out / "replay_buffer.pkl")
-        print(f"resuming {args.task} at step {model.num_timesteps}", flush=True)
+        print(f"resuming {args.task} at step {model.num_timesteps}: not recording its simulation (a resumed run has no rerun)", flush=True)
         reset = False
     else:
+        env = RecordSimulation(gym.make(args.task))  # passes everything through: the run is the one a rerun repeats
         model = make_sac(env, args.seed)
         reset = True
         (out / "config.json").write_text(
@@ -139,6 +151,8 @@ def main(argv: list[str] | None = None) -> None:
     remaining = args.steps - model.num_timesteps
     if remaining > 0:
         model.learn(remaining, callback=CheckpointAndEvaluate(args, out), reset_num_timesteps=reset)
+    if isinstance(env, RecordSimulation):
+        save_training_stream(out / SIMULATION_FILE, env.stream)
     print(f"[{args.task}] done", flush=True)
 
 

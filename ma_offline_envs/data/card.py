@@ -9,11 +9,31 @@ import numpy as np
 from ma_offline_envs.data.dataset import MultiAgentDataset
 
 
-def _rerun_rows(rerun: dict | None) -> list[tuple[str, str]]:
+def _rerun_rows(rerun: dict | None, returns: np.ndarray, medium_file: str | None) -> list[tuple[str, str]]:
+    """Whether the SAC rerun was the shipped medium's run, and how good the rerun had become by the medium step.
+
+    A rerun that diverged is another run of the same recipe, which can learn
+    faster or slower: its last episodes (SAC's stochastic policy of the moment)
+    beside the shipped medium's training-time return say how far it drifted.
+    """
     if not rerun:
         return []
-    verdict = "yes" if rerun["reproduces_shipped_medium"] else "no: the replay of an equivalent run on this machine"
-    return [("SAC rerun reproduced the medium policy", f"{verdict} (actor sha256 {rerun['actor_sha256']})")]
+    verdict = "yes" if rerun["reproduces_shipped_medium"] else "no: the replay of another run of the same recipe, on this machine"
+    rows = [("SAC rerun reproduced the medium policy", f"{verdict} (actor sha256 {rerun['actor_sha256']})")]
+    last = returns[-11:-1]  # the final episode is cut by the checkpoint
+    if len(last) == 0:
+        return rows
+    rows.append(("return of the replay's last 10 full episodes", f"{last.mean():.1f} +- {last.std():.1f} (SAC's stochastic policy)"))
+    if medium_file:
+        from ma_offline_envs.behavior import shipped_card
+
+        try:
+            trained = shipped_card(medium_file.rsplit("/", 1)[-1].removesuffix(".safetensors"))["training_evaluation"]
+        except (FileNotFoundError, KeyError):
+            return rows
+        shipped = f"{trained['return_mean']:.1f} +- {trained['return_std']:.1f} (deterministic actor)"
+        rows.append(("shipped medium's return during training", shipped))
+    return rows
 
 
 def card_rows(dataset: MultiAgentDataset) -> list[tuple[str, str]]:
@@ -54,7 +74,11 @@ def card_rows(dataset: MultiAgentDataset) -> list[tuple[str, str]]:
             f"{recipe.get('id')} seed {recipe.get('seed')}, {recipe.get('episodes')} episodes, algorithm {meta.get('algorithm_name')}",
         ),
         *((f"sha256 of {path}", sha) for path, sha in recipe.get("input_files", {}).items()),
-        *_rerun_rows(recipe.get("build_notes", {}).get("sac_rerun")),
+        *_rerun_rows(
+            recipe.get("build_notes", {}).get("sac_rerun"),
+            returns,
+            next((path for path in recipe.get("input_files", {}) if "-medium" in path), None),
+        ),
         ("written by", made_by),
         ("sha256 of main_data.hdf5", str(ours.get("checksum", {}).get("digest"))),
     ]
@@ -78,5 +102,6 @@ def card_markdown(dataset: MultiAgentDataset) -> str:
     lines += ["", "## Returns per behavior assignment", "", "| " + " | ".join(dataset.agents) + " | episodes | mean return |"]
     lines.append("|" + "---|" * (len(dataset.agents) + 2))
     lines += ["| " + " | ".join(combo) + f" | {count} | {mean:.2f} |" for combo, count, mean in behavior_rows(dataset)]
-    lines += ["", f"Rebuild: `ma-offline build {dataset.dataset_id} --force` (the same bytes every time on the same CPU and software stack)."]
+    rebuild = f"Rebuild: `ma-offline build {dataset.dataset_id} --force`"
+    lines += ["", f"{rebuild} (the same bytes every time on the same CPU and software stack)."]
     return "\n".join(lines) + "\n"

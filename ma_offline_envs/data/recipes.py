@@ -323,7 +323,7 @@ def medium_replay_episodes(
     ``train`` extra; `episodes` is ignored (the run decides how many there are).
     The notes say whether the rerun reproduced the shipped medium actor.
     """
-    from ma_offline_envs.data.sac_replay import SAC_LEARNING_STARTS, medium_replay_stream, partition_episodes
+    from ma_offline_envs.data.sac_replay import RERUN, SAC_LEARNING_STARTS, medium_replay_stream, partition_episodes
 
     card = shipped_card(medium)
     config = card["training_config"]
@@ -333,15 +333,20 @@ def medium_replay_episodes(
         )
     if config.get("algo") != "sbx.SAC" or config.get("learning_starts") != SAC_LEARNING_STARTS:
         raise ValueError(f"{medium} was not trained with this recipe's SAC settings ({config}); its run cannot be rerun here")
-    stream, rerun_sha256 = medium_replay_stream(card["task"], int(card["training_steps"]), int(config["seed"]), card["sha256"], progress)
+    stream, rerun_sha256, recorded_by = medium_replay_stream(
+        card["task"], int(card["training_steps"]), int(config["seed"]), card["sha256"], progress
+    )
     rerun = {"actor_sha256": rerun_sha256, "reproduces_shipped_medium": rerun_sha256 == card["sha256"]}
+    if recorded_by != RERUN:  # older builds' notes have no such key: a rerun's notes keep their bytes
+        rerun["recorded_by"] = recorded_by
     return NotedEpisodes(partition_episodes(SCENARIOS[task], partition, stream, MAMUJOCO_MAX_STEPS), {"sac_rerun": rerun})
 
 
-def _add_medium_replay(task: str, partition: str, version: int = 0, medium: str | None = None) -> None:
+def _add_medium_replay(task: str, partition: str, version: int = 0, medium: str | None = None, expert: str | None = None) -> None:
     """Register ``mamujoco/<task>-<partition>/medium-replay-v<version>``, the replay behind the `medium` policy file."""
     scenario = SCENARIOS[task]
     medium = medium or policy_name(task, "medium")
+    expert = expert or policy_name(task, "expert")
     steps = int(shipped_card(medium)["training_steps"])
     _add(
         Recipe(
@@ -357,7 +362,7 @@ def _add_medium_replay(task: str, partition: str, version: int = 0, medium: str 
             algorithm_name="sbx SAC (its replay buffer up to the medium checkpoint)",
             episodes=None,
             build=functools.partial(medium_replay_episodes, task, partition=partition, medium=medium),
-            reference_scores=_mamujoco_references(task, policy_name(task, "expert")),
+            reference_scores=_mamujoco_references(task, expert),
             params={
                 "scenario": scenario,
                 "partition": partition,
@@ -397,6 +402,28 @@ for _task, _partitions in MORE_PARTITIONS.items():
         for _kind in MAMUJOCO_KINDS:
             _add_mamujoco(_task, _partition, _kind)
         _add_medium_replay(_task, _partition)
+
+
+# Revised behavior policies (`select_policies.py --revision`): task -> (dataset version, {level: policy file stem}).
+# A revision gets a new version of every dataset of the task; its IDs are known once its files ship.
+# Hopper r1: the seed-0 expert lost 30% of its return to the behavior noise (2330 -> 1649) while the medium lost 6%,
+# so hopper-3x1/*-v0's behavior policies are 0.67 apart, not the 0.3 to 0.5 of the other tasks.
+POLICY_REVISIONS = {"hopper": (1, {"medium": "hopper-medium-r1", "expert": "hopper-expert-r1"})}
+
+
+def revision_shipped(task: str) -> bool:
+    """Whether every policy file of the task's revision ships with this package."""
+    _, stems = POLICY_REVISIONS[task]
+    return all((POLICY_DIR / f"{stem}.json").is_file() for stem in stems.values())
+
+
+for _task, (_version, _stems) in POLICY_REVISIONS.items():
+    if not revision_shipped(_task):
+        continue
+    for _partition in (MAMUJOCO_TASKS[_task][1], *MORE_PARTITIONS.get(_task, ())):
+        for _kind in MAMUJOCO_KINDS:
+            _add_mamujoco(_task, _partition, _kind, _version, _stems)
+        _add_medium_replay(_task, _partition, _version, _stems["medium"], _stems["expert"])
 
 
 # --- SMAX (the optional extra `smax`) ---------------------------------------

@@ -9,7 +9,10 @@ deterministic on a CPU (a rerun reproduces every checkpoint's bytes), and the
 recipe checks, rather than assumes, that the rerun is the run: the actor it
 holds at that step is compared with the shipped medium file's sha256. Another
 CPU or library version can compute other floats, and then the data is the
-replay of an equivalent run, not of the one behind the shipped file: the build
+replay of another run of the same recipe, not of the one behind the shipped
+file, and SAC runs of one recipe learn at different speeds (HalfCheetah's
+rerun here was well behind the shipped run at the medium step; the cards
+compare the two): the build
 warns (`RerunDivergedWarning`) and the dataset's metadata says which it is
 (``recipe.build_notes.sac_rerun``), as the card does.
 
@@ -48,10 +51,11 @@ REPLAY_LABEL = "medium-replay"  # every agent's behavior label: the SAC policy o
 TRAIN_EXTRA_HINT = "pip install -e '.[train]'"
 # One XLA thread, as the behavior policies were trained: a run's floats may depend on how XLA splits its work.
 XLA_FLAGS = "--xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1"
+RERUN, TRAINING = "rerun", "training"  # who recorded a cached stream: a rerun of the run, or the run's own training
 
 
 class RerunDivergedWarning(UserWarning):
-    """The SAC rerun did not reproduce the shipped medium policy: its data is an equivalent run's replay, not that run's."""
+    """The SAC rerun did not reproduce the shipped medium policy: its data is another run's replay, not that run's."""
 
 
 def make_sac(env: gym.Env, seed: int) -> Any:
@@ -191,10 +195,11 @@ def _cache_path(gym_task: str, steps: int, seed: int, expected_sha256: str) -> P
     return cache_dir() / f"{gym_task}-seed{seed}-step{steps}-for-{expected_sha256[:16]}.npz"
 
 
-def _save_stream(path: Path, stream: SimulationStream, sha256: str) -> None:
+def _save_stream(path: Path, stream: SimulationStream, sha256: str, recorded_by: str = RERUN) -> None:
     lengths = np.array([len(a) for a in stream.actions], dtype=np.int64)
     arrays = {
         "actor_sha256": np.array(sha256),
+        "recorded_by": np.array(recorded_by),
         "lengths": lengths,
         "actions": np.concatenate([np.stack(a) for a in stream.actions]),
         "rewards": np.concatenate([np.asarray(r, dtype=np.float64) for r in stream.rewards]),
@@ -215,7 +220,7 @@ def _save_stream(path: Path, stream: SimulationStream, sha256: str) -> None:
             os.unlink(tmp)
 
 
-def _load_stream(path: Path) -> tuple[SimulationStream, str]:
+def _load_stream(path: Path) -> tuple[SimulationStream, str, str]:
     with np.load(path, allow_pickle=False) as z:
         lengths = z["lengths"]
         ends, data_ends = np.cumsum(lengths), np.cumsum(lengths + 1)
@@ -228,32 +233,60 @@ def _load_stream(path: Path) -> tuple[SimulationStream, str]:
             terminations=[list(map(bool, t)) for t in split(z["terminations"])],
             truncations=[list(map(bool, t)) for t in split(z["truncations"])],
         )
-        return stream, str(z["actor_sha256"])
+        recorded_by = str(z["recorded_by"]) if "recorded_by" in z.files else RERUN  # caches from before the field: reruns
+        return stream, str(z["actor_sha256"]), recorded_by
 
 
 def medium_replay_stream(
     gym_task: str, steps: int, seed: int, expected_sha256: str, progress: Callable[[], None] = lambda: None
-) -> tuple[SimulationStream, str]:
-    """`rerun_sac`'s (stream, actor sha256), from the cache after a first build; warns if the actor is not `expected_sha256`."""
+) -> tuple[SimulationStream, str, str]:
+    """`rerun_sac`'s (stream, actor sha256, recorded by), from the cache after a first build; warns if the actor is not `expected_sha256`.
+
+    "recorded by" is ``rerun``, or ``training`` where the run's own training
+    recorded the stream on this machine (`seed_cache_from_training`).
+    """
     path = _cache_path(gym_task, steps, seed, expected_sha256)
     stream = sha256 = None
+    recorded_by = RERUN
     if path.is_file():
         try:
-            stream, sha256 = _load_stream(path)
+            stream, sha256, recorded_by = _load_stream(path)
         except (OSError, ValueError, KeyError):
             path.unlink(missing_ok=True)  # a damaged cache entry: rerun
     if stream is None:
         stream, sha256 = rerun_sac(gym_task, steps, seed, progress)
+        recorded_by = RERUN
         _save_stream(path, stream, sha256)
     if sha256 != expected_sha256:
         warnings.warn(
             f"rerunning SAC on {gym_task} (seed {seed}) to step {steps} gave an actor with sha256 {sha256}, not the "
             f"shipped medium policy's {expected_sha256}: this CPU or software stack computes other floats, so the data "
-            "is the replay of an equivalent run, not of the one behind the shipped policy; the metadata records this",
+            "is the replay of another run of the same recipe, not of the one behind the shipped policy, and it may have "
+            "learned faster or slower (the card compares their returns); the metadata records this",
             RerunDivergedWarning,
             stacklevel=2,
         )
-    return stream, sha256
+    return stream, sha256, recorded_by
+
+
+def save_training_stream(path: Path, stream: SimulationStream) -> None:
+    """What a training run recorded (``train_sac.py``), for `seed_cache_from_training` once a checkpoint is picked."""
+    _save_stream(path, stream, "", TRAINING)
+
+
+def seed_cache_from_training(training_stream: Path, gym_task: str, steps: int, seed: int, actor_sha256: str) -> Path:
+    """Cache the replay up to checkpoint `steps` from the training run's own recording, sparing this machine a rerun.
+
+    The training run and a rerun are the same computation on the same machine
+    (an uninterrupted sbx run is deterministic), so the first ``steps - 1``
+    transitions of the recording are what `rerun_sac` would return; the build
+    records that the stream came from training instead of a rerun.
+    """
+    stream, _, _ = _load_stream(training_stream)
+    stream.keep_first(steps - 1)
+    path = _cache_path(gym_task, steps, seed, actor_sha256)
+    _save_stream(path, stream, actor_sha256, TRAINING)
+    return path
 
 
 def partition_episodes(scenario: str, partition: str, stream: SimulationStream, max_steps: int) -> list[Episode]:
