@@ -49,13 +49,20 @@ def gymnasium_robotics_env(task: str, partition: str):
 
 
 # --- IDs -------------------------------------------------------------------
+# Every version of each family: v0, and the version of a task's revised policies once they ship.
+VERSIONS = {
+    (task, p): [0] + [v for t, (v, _) in recipes.POLICY_REVISIONS.items() if t == task and recipes.revision_shipped(t)]
+    for task, p in FAMILIES
+}
+
+
 def test_mamujoco_ids_follow_one_pattern():
     ids = {i for i in recipes.DATASETS if i.startswith("mamujoco/")}
-    expected = {f"mamujoco/{task}-{p}/{kind}-v0" for task, p in FAMILIES for kind in (*KINDS, "medium-replay")}
+    expected = {f"mamujoco/{task}-{p}/{kind}-v{v}" for task, p in FAMILIES for v in VERSIONS[task, p] for kind in (*KINDS, "medium-replay")}
     assert ids == expected and "mamujoco/halfcheetah-2x3/medium-expert-v0" in ids
     for dataset_id in ids:
         recipe = recipes.DATASETS[dataset_id]
-        replay = dataset_id.endswith("/medium-replay-v0")
+        replay = "/medium-replay-v" in dataset_id
         assert recipe.episodes == (None if replay else 1000) and recipe.params["max_steps"] == 1000
         assert gymnasium.spec(recipe.env_id) and recipe.pettingzoo_env_id in pettingzoo.parallel_registry
     assert recipes.DATASETS["mamujoco/hopper-3x1/expert-v0"].params["action_noise_std"] == ACTION_NOISE_STD
@@ -240,17 +247,25 @@ def test_a_build_without_a_record_of_its_policies_is_stale(tiny_recipe, minari_r
 ALL_SHIPPED = [task for task in behavior.TASKS if recipes.policies_shipped(task)]
 
 
-@pytest.mark.parametrize("task", ALL_SHIPPED)
-def test_shipped_policies_and_their_cards(task):
-    expert, medium = policy_card(task, "expert"), policy_card(task, "medium")
+# (task, medium stem, expert stem) of every shipped pick: the first, and each revision.
+PICKS = [(task, behavior.policy_name(task, "medium"), behavior.policy_name(task, "expert")) for task in ALL_SHIPPED] + [
+    (task, stems["medium"], stems["expert"]) for task, (_, stems) in recipes.POLICY_REVISIONS.items() if recipes.revision_shipped(task)
+]
+
+
+@pytest.mark.parametrize(("task", "medium_stem", "expert_stem"), PICKS)
+def test_shipped_policies_and_their_cards(task, medium_stem, expert_stem):
+    expert, medium = behavior.shipped_card(expert_stem), behavior.shipped_card(medium_stem)
     for card in (expert, medium):
         path = behavior.POLICY_DIR / f"{card['name']}.safetensors"
         assert path.stat().st_size < 1_000_000 and storage.file_sha256(path) == card["sha256"]
-        assert card["algorithm"] == "sbx SAC" and card["seed"] == 0 and card["action_noise_std"] == ACTION_NOISE_STD
+        assert card["algorithm"] == "sbx SAC" and card["action_noise_std"] == ACTION_NOISE_STD
+        assert card["seed"] == card["training_config"]["seed"] == expert["seed"] and card["task"] == behavior.TASKS[task]
         assert card["evaluation"]["episodes"] >= 10 and {"deterministic", "behavior"} <= set(card["evaluation"])
         assert (ROOT / card["source_checkpoint"]).name == f"actor_{card['training_steps']:07d}.safetensors"
         assert (ROOT / "datasets" / "cards" / "policies" / f"{card['name']}.md").is_file()
-    assert expert["training_steps"] == expert["run_steps"]
+    assert medium["training_steps"] < expert["training_steps"]
+    assert expert["training_steps"] == expert["run_steps"] or expert["selection"].startswith("the checkpoint of the highest")
     # the selection rule on the yardstick the card says it used (HalfCheetah's and Hopper's predate the screening)
     yardstick = "screening_evaluation" if "screening_evaluation" in medium else "training_evaluation"
     assert 1 / 3 <= medium[yardstick]["return_mean"] / expert[yardstick]["return_mean"] <= 1 / 2
@@ -272,6 +287,18 @@ def test_every_medium_expert_dataset_has_a_clear_medium_expert_gap(dataset_id):
     returns = {level: card["evaluation"]["deterministic"]["return_mean"] for level, card in cards.items()}
     assert 0.3 <= returns["medium"] / returns["expert"] <= 0.55, returns
     assert set(recipes.DATASETS[dataset_id].input_files()) == set(files.values())
+
+
+LATEST_MEDIUM_EXPERT = [f"mamujoco/{task}-{p}/medium-expert-v{max(VERSIONS[task, p])}" for task, p in FAMILIES]
+
+
+@pytest.mark.parametrize("dataset_id", LATEST_MEDIUM_EXPERT)
+def test_the_latest_medium_expert_datasets_keep_the_gap_under_the_behavior_noise(dataset_id):
+    """The data's own policies (with the action noise) are 0.3 to 0.55 apart too; hopper-3x1 v0's were 0.67, hence r1."""
+    files = recipes.DATASETS[dataset_id].params["behavior_policies"]
+    cards = {level: json.loads((POLICY_DIR / f"{Path(path).stem}.json").read_text()) for level, path in files.items()}
+    returns = {level: card["evaluation"]["behavior"]["return_mean"] for level, card in cards.items()}
+    assert 0.3 <= returns["medium"] / returns["expert"] <= 0.55, returns
 
 
 @pytest.mark.skipif(not SHIPPED, reason="no MuJoCo behavior policy shipped")
@@ -316,6 +343,18 @@ def test_medium_selection_rule():
     assert (medium["step"], expert["step"]) == (60, 100)
     with pytest.raises(ValueError, match="no checkpoint has a return within"):
         module.select([{"step": 20, "screen_mean": 100.0}, {"step": 100, "screen_mean": 1000.0}], 100)
+
+
+def test_the_best_expert_rule_takes_the_peak_and_an_earlier_medium():
+    """A run that collapses late (Hopper seed 1): the peak is the expert, medium comes from before it."""
+    module = load_select_policies()
+    curve = [(20, 500.0), (40, 1300.0), (60, 3200.0), (80, 1250.0), (100, 1200.0)]
+    records = [{"step": s, "screen_mean": r} for s, r in curve]
+    medium, expert = module.select(records, 100, "best")
+    assert (medium["step"], expert["step"]) == (40, 60)  # 80 is as close to 40% of 3200, but after the expert
+    assert [r["step"] for r in module.select(records, 100, "final")] == [20, 100]  # the final rule: the collapsed run
+    with pytest.raises(ValueError, match="unknown expert rule"):
+        module.select(records, 100, "latest")
 
 
 def test_screening_measures_each_checkpoint(tmp_path, monkeypatch):

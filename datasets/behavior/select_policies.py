@@ -1,7 +1,9 @@
 """Pick each task's medium and expert SAC checkpoints and ship them, with cards, as package data.
 
-Expert is the final checkpoint of a finished run. Medium is, among the
-checkpoints whose return lies within [1/3, 1/2] of the expert's, the one
+Expert is the final checkpoint of a finished run, or with ``--expert best`` the
+checkpoint of the highest return (SAC on Hopper can collapse late: the seed-1
+run scored 3200 at steps 260k and 270k and 1195 at 300k). Medium is, among the
+earlier checkpoints whose return lies within [1/3, 1/2] of the expert's, the one
 closest to 40% of it (an error if there is none): the paper's "medium" is a
 policy from the middle of training, and this rule makes "middle" a fixed,
 checkable quantity instead of a step count. The returns compared are the
@@ -110,14 +112,22 @@ def screen(task: str, records: list[dict[str, Any]], episodes: int, seed: int = 
     return screened
 
 
-def select(records: list[dict[str, Any]], final_step: int) -> tuple[dict[str, Any], dict[str, Any]]:
+EXPERT_RULES = {"final": "the final checkpoint", "best": "the checkpoint of the highest screening return"}
+
+
+def select(records: list[dict[str, Any]], final_step: int, expert_rule: str = "final") -> tuple[dict[str, Any], dict[str, Any]]:
     """(medium, expert) checkpoint records by the rule in the module docstring, on their ``screen_mean``."""
-    expert = next((r for r in records if r["step"] == final_step), None)
-    if expert is None:
-        raise ValueError(f"no checkpoint at the final step {final_step}")
+    if expert_rule == "best":
+        expert = max(records, key=lambda r: (r["screen_mean"], -r["step"]))
+    elif expert_rule == "final":
+        expert = next((r for r in records if r["step"] == final_step), None)
+        if expert is None:
+            raise ValueError(f"no checkpoint at the final step {final_step}")
+    else:
+        raise ValueError(f"unknown expert rule {expert_rule!r}; rules are {list(EXPERT_RULES)}")
     best = expert["screen_mean"]
     lo, hi = MEDIUM_RANGE[0] * best, MEDIUM_RANGE[1] * best
-    candidates = [r for r in records if r["step"] != final_step and lo <= r["screen_mean"] <= hi]
+    candidates = [r for r in records if r["step"] < expert["step"] and lo <= r["screen_mean"] <= hi]
     if best <= 0 or not candidates:
         evaluated = {r["step"]: round(r["screen_mean"], 1) for r in records}
         raise ValueError(f"no checkpoint has a return within [{lo:.1f}, {hi:.1f}] (1/3 to 1/2 of the expert's {best:.1f}): {evaluated}")
@@ -271,6 +281,7 @@ def main(argv: list[str] | None = None) -> None:
         "leaving those untouched; a level whose pick has the shipped file's bytes is not shipped again",
     )
     parser.add_argument("--seed", type=int, default=0, help="pick from the run of train_sac.py --seed SEED")
+    parser.add_argument("--expert", choices=list(EXPERT_RULES), default="final", help="which checkpoint is the expert")
     args = parser.parse_args(argv)
     if args.seed != 0 and not args.revision:
         parser.error("a run of another seed replaces a task's shipped policies: ship it under a --revision")
@@ -282,13 +293,14 @@ def main(argv: list[str] | None = None) -> None:
             continue
         config, records = run
         records = screen(task, records, args.screen_episodes, args.seed)
-        medium, expert = select(records, config["steps"])
+        medium, expert = select(records, config["steps"], args.expert)
         rule = (
             f"deterministic return over {args.screen_episodes} screening episodes closest to {MEDIUM_TARGET:.0%} of the "
-            f"final checkpoint's ({expert['screen_mean']:.1f}) among checkpoints within [1/3, 1/2] of it"
+            f"expert's ({expert['screen_mean']:.1f}) among earlier checkpoints within [1/3, 1/2] of it"
         )
+        expert_why = EXPERT_RULES[args.expert] + (f" (deterministic, over {args.screen_episodes} episodes)" if args.expert == "best" else "")
         cards = []
-        for level, record, why in (("expert", expert, "the final checkpoint"), ("medium", medium, rule)):
+        for level, record, why in (("expert", expert, expert_why), ("medium", medium, rule)):
             name = policy_name(task, level) + (f"-{args.revision}" if args.revision else "")
             source = run_dir(task, args.seed) / f"actor_{record['step']:07d}.safetensors"
             shipped = POLICY_DIR / f"{policy_name(task, level)}.safetensors"
