@@ -298,7 +298,9 @@ def main(argv: list[str] | None = None) -> None:
             f"deterministic return over {args.screen_episodes} screening episodes closest to {MEDIUM_TARGET:.0%} of the "
             f"expert's ({expert['screen_mean']:.1f}) among earlier checkpoints within [1/3, 1/2] of it"
         )
-        expert_why = EXPERT_RULES[args.expert] + (f" (deterministic, over {args.screen_episodes} episodes)" if args.expert == "best" else "")
+        expert_why = EXPERT_RULES[args.expert]
+        if args.expert == "best":
+            expert_why += f" (deterministic, over {args.screen_episodes} episodes)"
         cards = []
         for level, record, why in (("expert", expert, expert_why), ("medium", medium, rule)):
             name = policy_name(task, level) + (f"-{args.revision}" if args.revision else "")
