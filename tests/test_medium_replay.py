@@ -147,6 +147,7 @@ def test_a_training_recording_builds_medium_replay_without_a_rerun(tmp_path, mon
     assert data.num_transitions == steps - 1 == stream.transitions and data.num_episodes == 2
     notes = data.metadata["ma_offline_envs"]["recipe"]["build_notes"]["sac_rerun"]
     assert notes == {"actor_sha256": card["sha256"], "reproduces_shipped_medium": True, "recorded_by": "training"}
+    assert dict(card_rows(data))["SAC replay"].startswith("recorded by the training run itself")
 
 
 @pytest.mark.skipif(not HAS_SBX, reason="needs the train extra (sbx)")

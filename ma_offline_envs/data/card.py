@@ -18,8 +18,11 @@ def _rerun_rows(rerun: dict | None, returns: np.ndarray, medium_file: str | None
     """
     if not rerun:
         return []
-    verdict = "yes" if rerun["reproduces_shipped_medium"] else "no: the replay of another run of the same recipe, on this machine"
-    rows = [("SAC rerun reproduced the medium policy", f"{verdict} (actor sha256 {rerun['actor_sha256']})")]
+    if rerun.get("recorded_by") == "training":
+        rows = [("SAC replay", f"recorded by the training run itself, no rerun (actor sha256 {rerun['actor_sha256']})")]
+    else:
+        verdict = "yes" if rerun["reproduces_shipped_medium"] else "no: the replay of another run of the same recipe, on this machine"
+        rows = [("SAC rerun reproduced the medium policy", f"{verdict} (actor sha256 {rerun['actor_sha256']})")]
     last = returns[-11:-1]  # the final episode is cut by the checkpoint
     if len(last) == 0:
         return rows
