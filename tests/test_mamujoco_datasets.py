@@ -277,28 +277,27 @@ def test_shipped_policies_and_their_cards(task, medium_stem, expert_stem):
 
 
 MEDIUM_EXPERT = [i for i, r in recipes.DATASETS.items() if i.startswith("mamujoco/") and "/medium-expert-" in i]
-
-
-@pytest.mark.parametrize("dataset_id", MEDIUM_EXPERT)
-def test_every_medium_expert_dataset_has_a_clear_medium_expert_gap(dataset_id):
-    """The medium/expert return ratio of the two policies a dataset mixes, deterministic, lies in [0.3, 0.55]."""
-    files = recipes.DATASETS[dataset_id].params["behavior_policies"]
-    cards = {level: json.loads((POLICY_DIR / f"{Path(path).stem}.json").read_text()) for level, path in files.items()}
-    returns = {level: card["evaluation"]["deterministic"]["return_mean"] for level, card in cards.items()}
-    assert 0.3 <= returns["medium"] / returns["expert"] <= 0.55, returns
-    assert set(recipes.DATASETS[dataset_id].input_files()) == set(files.values())
-
-
 LATEST_MEDIUM_EXPERT = [f"mamujoco/{task}-{p}/medium-expert-v{max(VERSIONS[task, p])}" for task, p in FAMILIES]
 
 
-@pytest.mark.parametrize("dataset_id", LATEST_MEDIUM_EXPERT)
-def test_the_latest_medium_expert_datasets_keep_the_gap_under_the_behavior_noise(dataset_id):
-    """The data's own policies (with the action noise) are 0.3 to 0.55 apart too; hopper-3x1 v0's were 0.67, hence r1."""
+def policy_returns(dataset_id: str, evaluation: str) -> dict[str, float]:
+    """The medium and expert cards' mean return, "deterministic" or "behavior" (with the action noise), for a dataset."""
     files = recipes.DATASETS[dataset_id].params["behavior_policies"]
     cards = {level: json.loads((POLICY_DIR / f"{Path(path).stem}.json").read_text()) for level, path in files.items()}
-    returns = {level: card["evaluation"]["behavior"]["return_mean"] for level, card in cards.items()}
+    return {level: card["evaluation"][evaluation]["return_mean"] for level, card in cards.items()}
+
+
+@pytest.mark.parametrize(
+    ("dataset_id", "evaluation"),
+    [(i, "deterministic") for i in MEDIUM_EXPERT] + [(i, "behavior") for i in LATEST_MEDIUM_EXPERT],
+)
+def test_medium_expert_datasets_have_a_clear_medium_expert_gap(dataset_id, evaluation):
+    """Medium/expert return in [0.3, 0.55]: deterministic for every dataset, and with the behavior noise for the
+    latest version of each family (hopper-3x1 v0's noisy ratio was 0.67, hence its r1 policies and v1)."""
+    returns = policy_returns(dataset_id, evaluation)
     assert 0.3 <= returns["medium"] / returns["expert"] <= 0.55, returns
+    files = recipes.DATASETS[dataset_id].params["behavior_policies"]
+    assert set(recipes.DATASETS[dataset_id].input_files()) == set(files.values())
 
 
 @pytest.mark.skipif(not SHIPPED, reason="no MuJoCo behavior policy shipped")
