@@ -36,6 +36,15 @@ def record_random_run(scenario: str, episodes: int, steps: int, seed: int = 0) -
     return recorder.stream, actions
 
 
+def same_stream(a: SimulationStream, b: SimulationStream) -> bool:
+    return (
+        [len(x) for x in a.actions] == [len(x) for x in b.actions]
+        and all(np.array_equal(np.stack(x), np.stack(y)) for x, y in zip(a.actions, b.actions, strict=True))
+        and all(np.array_equal(np.stack(x[f]), np.stack(y[f])) for x, y in zip(a.data, b.data, strict=True) for f in sac_replay.DATA_FIELDS)
+        and (a.rewards, a.terminations, a.truncations) == (b.rewards, b.terminations, b.truncations)
+    )
+
+
 @pytest.mark.parametrize(("scenario", "partition"), [("Ant", "2x4"), ("Ant", "4x2"), ("Walker2d", "2x3"), ("Hopper", "3x1")])
 def test_recorded_data_gives_the_partition_observations_bit_for_bit(scenario, partition):
     warnings.filterwarnings("ignore")
@@ -90,12 +99,7 @@ def test_the_cache_round_trips_and_a_rerun_that_does_not_reproduce_says_so(tmp_p
         first, _, _ = sac_replay.medium_replay_stream("Hopper-v5", 100, 0, "a" * 64)
         again, sha_again, _ = sac_replay.medium_replay_stream("Hopper-v5", 100, 0, "a" * 64)
     assert calls == [100, 100] and sha_again == "a" * 64 and len(list(tmp_path.rglob("*.npz"))) == 2  # the third read the cache
-    assert [len(x) for x in first.actions] == [len(x) for x in again.actions] == [len(x) for x in stream.actions]
-    assert all(np.array_equal(np.stack(x), np.stack(y)) for x, y in zip(first.actions, again.actions, strict=True))
-    assert first.truncations == again.truncations and first.terminations == again.terminations
-    assert first.rewards == again.rewards
-    for da, db in zip(first.data, again.data, strict=True):
-        assert all(np.array_equal(np.stack(da[f]), np.stack(db[f])) for f in sac_replay.DATA_FIELDS)
+    assert [len(x) for x in first.actions] == [len(x) for x in stream.actions] and same_stream(first, again)
 
 
 def test_a_build_records_whether_the_rerun_reproduced_the_medium_policy(tmp_path, monkeypatch):
@@ -112,15 +116,6 @@ def test_a_build_records_whether_the_rerun_reproduced_the_medium_policy(tmp_path
     assert recipe["episodes"] == data.num_episodes
     rows = dict(card_rows(data))
     assert rows["SAC rerun reproduced the medium policy"].startswith("no")
-
-
-def same_stream(a: SimulationStream, b: SimulationStream) -> bool:
-    return (
-        [len(x) for x in a.actions] == [len(x) for x in b.actions]
-        and all(np.array_equal(np.stack(x), np.stack(y)) for x, y in zip(a.actions, b.actions, strict=True))
-        and all(np.array_equal(np.stack(x[f]), np.stack(y[f])) for x, y in zip(a.data, b.data, strict=True) for f in sac_replay.DATA_FIELDS)
-        and (a.rewards, a.terminations, a.truncations) == (b.rewards, b.terminations, b.truncations)
-    )
 
 
 def test_a_training_recording_builds_medium_replay_without_a_rerun(tmp_path, monkeypatch):
@@ -163,7 +158,7 @@ def test_train_sac_records_what_a_rerun_repeats(tmp_path, monkeypatch):
     train_sac.main([*args, "--eval-episodes", "1", "--out", str(tmp_path)])
     run = tmp_path / "Hopper-v5-seed2"
     actor = storage.file_sha256(run / f"actor_{steps:07d}.safetensors")
-    sac_replay.seed_cache_from_training(run / train_sac.SIMULATION_FILE, "Hopper-v5", steps, 2, actor)
+    sac_replay.seed_cache_from_training(run / sac_replay.TRAINING_STREAM_FILE, "Hopper-v5", steps, 2, actor)
     recorded, sha, recorded_by = sac_replay.medium_replay_stream("Hopper-v5", steps, 2, actor)
     rerun, rerun_sha = sac_replay.rerun_sac("Hopper-v5", steps, seed=2)
     assert recorded_by == "training" and sha == rerun_sha == actor and same_stream(recorded, rerun)

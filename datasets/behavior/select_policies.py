@@ -56,7 +56,7 @@ from ma_offline_envs.behavior import (  # noqa: E402
 from ma_offline_envs.data.collect import episode_seeds  # noqa: E402
 from ma_offline_envs.data.lockstep import rollout_mamujoco  # noqa: E402
 from ma_offline_envs.data.recipes import SCENARIOS, evaluation_partition  # noqa: E402
-from ma_offline_envs.data.sac_replay import seed_cache_from_training  # noqa: E402
+from ma_offline_envs.data.sac_replay import TRAINING_STREAM_FILE, seed_cache_from_training  # noqa: E402
 from ma_offline_envs.mamujoco import action_indices  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -164,6 +164,7 @@ def evaluation_header(task: str, episodes: int) -> dict[str, Any]:
 def ship(
     task: str,
     level: str,
+    source: Path,
     record: dict[str, Any],
     config: dict[str, Any],
     rule: str,
@@ -171,7 +172,6 @@ def ship(
     screen_episodes: int,
     name: str,
 ) -> dict[str, Any]:
-    source = run_dir(task, config["seed"]) / f"actor_{record['step']:07d}.safetensors"
     target = POLICY_DIR / f"{name}.safetensors"
     shutil.copyfile(source, target)
     import gymnasium as gym
@@ -309,8 +309,8 @@ def main(argv: list[str] | None = None) -> None:
             if args.revision and shipped.is_file() and sha256(shipped) == sha256(source):
                 print(f"{task} {level}: the pick (step {record['step']}) is the shipped {shipped.name}, byte for byte: not shipped again")
                 continue
-            cards.append(ship(task, level, record, config, why, args.episodes, args.screen_episodes, name))
-        simulation = run_dir(task, args.seed) / "simulation.npz"
+            cards.append(ship(task, level, source, record, config, why, args.episodes, args.screen_episodes, name))
+        simulation = run_dir(task, args.seed) / TRAINING_STREAM_FILE
         shipped_medium = next((card for card in cards if card.get("level") == "medium"), None)
         if shipped_medium and simulation.is_file():  # medium-replay from the run's own recording: no rerun on this machine
             cached = seed_cache_from_training(simulation, TASKS[task], medium["step"], args.seed, shipped_medium["sha256"])

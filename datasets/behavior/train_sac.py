@@ -48,13 +48,12 @@ from stable_baselines3.common.callbacks import BaseCallback  # noqa: E402
 # The SAC settings and the actor export live in the package: the medium-replay recipe reruns this run with them.
 from ma_offline_envs.data.sac_replay import (  # noqa: E402
     SAC_LEARNING_STARTS,
+    TRAINING_STREAM_FILE,
     RecordSimulation,
     export_actor,
     make_sac,
     save_training_stream,
 )
-
-SIMULATION_FILE = "simulation.npz"  # what an uninterrupted run recorded: its medium-replay data, without a rerun
 
 
 def numpy_actor(tensors: dict[str, np.ndarray], obs: np.ndarray) -> np.ndarray:
@@ -152,7 +151,7 @@ def main(argv: list[str] | None = None) -> None:
     if remaining > 0:
         model.learn(remaining, callback=CheckpointAndEvaluate(args, out), reset_num_timesteps=reset)
     if isinstance(env, RecordSimulation):
-        save_training_stream(out / SIMULATION_FILE, env.stream)
+        save_training_stream(out / TRAINING_STREAM_FILE, env.stream)
     print(f"[{args.task}] done", flush=True)
 
 

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+from pathlib import PurePosixPath
 
 import numpy as np
 
@@ -31,7 +32,7 @@ def _rerun_rows(rerun: dict | None, returns: np.ndarray, medium_file: str | None
         from ma_offline_envs.behavior import shipped_card
 
         try:
-            trained = shipped_card(medium_file.rsplit("/", 1)[-1].removesuffix(".safetensors"))["training_evaluation"]
+            trained = shipped_card(PurePosixPath(medium_file).stem)["training_evaluation"]
         except (FileNotFoundError, KeyError):
             return rows
         shipped = f"{trained['return_mean']:.1f} +- {trained['return_std']:.1f} (deterministic actor)"
@@ -80,7 +81,7 @@ def card_rows(dataset: MultiAgentDataset) -> list[tuple[str, str]]:
         *_rerun_rows(
             recipe.get("build_notes", {}).get("sac_rerun"),
             returns,
-            next((path for path in recipe.get("input_files", {}) if "-medium" in path), None),
+            recipe.get("params", {}).get("behavior_policies", {}).get("medium"),
         ),
         ("written by", made_by),
         ("sha256 of main_data.hdf5", str(ours.get("checksum", {}).get("digest"))),

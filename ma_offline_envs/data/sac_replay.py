@@ -52,6 +52,7 @@ TRAIN_EXTRA_HINT = "pip install -e '.[train]'"
 # One XLA thread, as the behavior policies were trained: a run's floats may depend on how XLA splits its work.
 XLA_FLAGS = "--xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1"
 RERUN, TRAINING = "rerun", "training"  # who recorded a cached stream: a rerun of the run, or the run's own training
+TRAINING_STREAM_FILE = "simulation.npz"  # in a train_sac.py run folder: what the uninterrupted run simulated
 
 
 class RerunDivergedWarning(UserWarning):
@@ -255,7 +256,6 @@ def medium_replay_stream(
             path.unlink(missing_ok=True)  # a damaged cache entry: rerun
     if stream is None:
         stream, sha256 = rerun_sac(gym_task, steps, seed, progress)
-        recorded_by = RERUN
         _save_stream(path, stream, sha256)
     if sha256 != expected_sha256:
         warnings.warn(
