@@ -21,9 +21,11 @@ from ma_offline_envs.data import api, storage  # noqa: E402
 from ma_offline_envs.data.recipes import (  # noqa: E402
     DATASETS,
     SMAX_DATASET_MAPS,
-    SMAX_KINDS,
     smax_episodes,
+    smax_kinds,
+    smax_levels,
     smax_policies_shipped,
+    smax_policy_name,
     smax_recipe,
 )
 from ma_offline_envs.smax import DEFAULT_ACTION  # noqa: E402
@@ -256,12 +258,52 @@ def test_the_selection_rule_on_synthetic_records():
         select(records[:-1], 50)
 
 
+def test_the_upper_level_is_called_expert_exactly_when_it_wins_half_its_games():
+    select = load_script("select_smax_policies").select
+    records = [{"update": u, "win_rate": w} for u, w in [(10, 0.05), (20, 0.14), (30, 0.3), (40, 0.2), (50, 0.22)]]
+    poor, medium = select(records, 50, ("poor", "medium"), "best")
+    assert (poor["update"], medium["update"]) == (20, 30)  # the best at 30; the lower level before it, closest to 0.15
+    with pytest.raises(ValueError, match="not an expert"):
+        select(records, 50, ("medium", "expert"), "best")
+    winning = [*records, {"update": 60, "win_rate": 0.5}]
+    with pytest.raises(ValueError, match="an expert, not 'medium'"):
+        select(winning, 60, ("poor", "medium"), "final")
+    with pytest.raises(ValueError, match="unknown rule"):
+        select(records, 50, ("poor", "medium"), "latest")
+
+
+def test_a_stopped_run_ships_only_by_its_best_checkpoint(tmp_path):
+    script = load_script("select_smax_policies")
+    (tmp_path / "config.json").write_text(json.dumps({"updates": 100}))
+    lines = [{"update": u, "win_rate": w} for u, w in [(20, 0.1), (40, 0.3), (60, 0.2)]]
+    (tmp_path / "checkpoints.jsonl").write_text("".join(json.dumps(r) + "\n" for r in lines))
+    for update in (20, 40):  # update 60's actor was not kept
+        (tmp_path / f"actor_{update:05d}.safetensors").write_bytes(b"")
+    with pytest.raises(ValueError, match="has not finished"):
+        script.read_run(tmp_path)
+    config, records, last = script.read_run(tmp_path, "best")
+    assert (config["updates"], [r["update"] for r in records], last) == (100, [20, 40], 60)
+
+
+def test_a_map_without_an_expert_names_its_datasets_by_its_levels():
+    assert smax_kinds("10m_vs_11m") == ("poor-medium", "poor", "medium")
+    recipe = smax_recipe("10m_vs_11m", "poor-medium")
+    assert recipe.dataset_id == "smax/10m_vs_11m-poor-medium-v0" and "poor or medium independently" in recipe.description
+    assert sorted(recipe.params["behavior_policies"]) == ["medium", "poor"]
+    with pytest.raises(ValueError, match="unknown SMAX dataset kind"):
+        smax_recipe("10m_vs_11m", "medium-expert")
+    with pytest.raises(ValueError, match="unknown behavior level"):
+        smax_policy_name("10m_vs_11m", "expert")
+    with pytest.raises(ValueError, match="no SMAX datasets for map"):
+        smax_kinds("5m_vs_6m")
+
+
 def test_dataset_ids_exist_exactly_for_the_maps_whose_policies_ship():
     for map_name in SMAX_DATASET_MAPS:
-        ids = {f"smax/{map_name}-{kind}-v0" for kind in SMAX_KINDS}
+        ids = {f"smax/{map_name}-{kind}-v0" for kind in smax_kinds(map_name)}
         assert (ids <= set(DATASETS)) == smax_policies_shipped(map_name) == bool(ids & set(DATASETS))
         if smax_policies_shipped(map_name):
-            card = json.loads((ROOT / "ma_offline_envs" / "policies" / f"smax-{map_name}-expert.json").read_text())
-            assert card["evaluation"]["win_rate"] >= 0.5 and card["sha256"] == storage.file_sha256(
-                ROOT / "ma_offline_envs" / "policies" / f"smax-{map_name}-expert.safetensors"
-            )
+            upper = smax_levels(map_name)[1]
+            card = json.loads((ROOT / "ma_offline_envs" / "policies" / f"smax-{map_name}-{upper}.json").read_text())
+            assert (card["training_evaluation"]["win_rate"] >= 0.5) == (upper == "expert")
+            assert card["sha256"] == storage.file_sha256(ROOT / "ma_offline_envs" / "policies" / f"smax-{map_name}-{upper}.safetensors")

@@ -50,6 +50,7 @@ from typing import Any, NamedTuple  # noqa: E402
 
 import numpy as np  # noqa: E402
 
+from ma_offline_envs.data.files import write_atomic  # noqa: E402
 from ma_offline_envs.smax.policy import MASKED_LOGIT  # noqa: E402
 from ma_offline_envs.smax.smax import DEFAULT_MAX_CYCLES, _quiet_jaxmarl_import, _scenario  # noqa: E402
 
@@ -132,7 +133,7 @@ def export_actor(params: Any, path: Path, num_allies: int) -> None:
         key = "logits" if name == "head" else name.replace("_", ".")
         tensors[f"{key}.weight"] = np.ascontiguousarray(np.asarray(layer["kernel"], dtype=np.float32).T)
         tensors[f"{key}.bias"] = np.asarray(layer["bias"], dtype=np.float32)
-    _atomic_write(path, save(tensors, metadata={"num_allies": str(num_allies), "format": "ma_offline_envs smax ippo actor v0"}))
+    write_atomic(path, save(tensors, metadata={"num_allies": str(num_allies), "format": "ma_offline_envs smax ippo actor v0"}))
 
 
 class Trainer:
@@ -290,13 +291,6 @@ class Trainer:
         return {"win_rate": wins.mean(), "return_mean": returns.mean()}
 
 
-def _atomic_write(path: Path, data: bytes) -> None:
-    """Write beside `path`, then rename over it: a kill leaves the old file or the new one, never half of one."""
-    tmp = path.with_name(f".{path.name}.tmp")
-    tmp.write_bytes(data)
-    os.replace(tmp, path)
-
-
 def train(config: Config, run_dir: Path, log: bool = True) -> list[dict[str, Any]]:
     """Run (or resume) `config` in `run_dir`; returns the checkpoint records."""
     run_dir.mkdir(parents=True, exist_ok=True)
@@ -308,7 +302,7 @@ def train(config: Config, run_dir: Path, log: bool = True) -> list[dict[str, Any
             f"{run_dir} holds a run of another config (differs in {', '.join(differ)}): resuming would mix the two "
             "(a longer `updates` restarts the learning-rate schedule); pass another --out"
         )
-    _atomic_write(config_path, (json.dumps(wanted, indent=2) + "\n").encode())
+    write_atomic(config_path, (json.dumps(wanted, indent=2) + "\n").encode())
     began, cpu_began = time.perf_counter(), time.process_time()  # compilation counts
     trainer = Trainer(config)
     params, opt_state = trainer.init(jax.random.PRNGKey(config.seed))
@@ -321,7 +315,7 @@ def train(config: Config, run_dir: Path, log: bool = True) -> list[dict[str, Any
         wall, cpu = records[-1]["wall_s"], records[-1]["cpu_s"]
     else:
         records = []  # a log without a state is a run that never reached its first checkpoint
-    _atomic_write(records_path, "".join(json.dumps(r) + "\n" for r in records).encode())
+    write_atomic(records_path, "".join(json.dumps(r) + "\n" for r in records).encode())
     if start >= config.updates:
         return records
     key = jax.random.fold_in(jax.random.PRNGKey(config.seed), start)  # a resumed run draws new keys from its update count
@@ -345,7 +339,7 @@ def train(config: Config, run_dir: Path, log: bool = True) -> list[dict[str, Any
         records.append(record)
         with records_path.open("a") as f:
             f.write(json.dumps(record) + "\n")
-        _atomic_write(state_path, flax.serialization.to_bytes({"update": update, "params": params, "opt_state": opt_state}))
+        write_atomic(state_path, flax.serialization.to_bytes({"update": update, "params": params, "opt_state": opt_state}))
         if log:
             print(
                 f"{config.map_name} update {update}: win rate {record['win_rate']:.3f}, return {record['return_mean']:.3f}, "

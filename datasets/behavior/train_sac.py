@@ -46,6 +46,7 @@ from sbx import SAC  # noqa: E402
 from stable_baselines3.common.callbacks import BaseCallback  # noqa: E402
 
 # The SAC settings and the actor export live in the package: the medium-replay recipe reruns this run with them.
+from ma_offline_envs.data.files import atomic_path  # noqa: E402
 from ma_offline_envs.data.sac_replay import (  # noqa: E402
     SAC_LEARNING_STARTS,
     TRAINING_STREAM_FILE,
@@ -81,12 +82,6 @@ def evaluate(task: str, tensors: dict[str, np.ndarray], episodes: int, seed: int
     return returns
 
 
-def atomic_write(path: Path, write) -> None:
-    tmp = path.with_name(path.name + ".tmp")
-    write(tmp)
-    os.replace(tmp, path)
-
-
 class CheckpointAndEvaluate(BaseCallback):
     def __init__(self, args: argparse.Namespace, out: Path):
         super().__init__()
@@ -104,7 +99,8 @@ class CheckpointAndEvaluate(BaseCallback):
         tensors = export_actor(self.model)
         returns = evaluate(self.args.task, tensors, self.args.eval_episodes, seed=10_000)
         actor_path = self.out / f"actor_{step:07d}.safetensors"
-        atomic_write(actor_path, lambda p: save_file(tensors, str(p)))
+        with atomic_path(actor_path) as tmp:
+            save_file(tensors, str(tmp))
         # Resume state: our own files, never loaded from untrusted sources.
         self.model.save(self.out / "model.tmp.zip")
         os.replace(self.out / "model.tmp.zip", self.out / "model.zip")

@@ -13,22 +13,18 @@ from __future__ import annotations
 import hashlib
 import io
 import os
-import uuid
 from pathlib import Path
 from typing import Any
 
 import torch
+
+from ma_offline_envs.data.files import atomic_path
 
 FORMAT = "ma-offline-learner-checkpoint/2"  # 2: the state is checksummed
 
 
 class CheckpointError(ValueError):
     """A checkpoint cannot be read or does not fit the learner."""
-
-
-def unique_temporary(path: Path) -> Path:
-    """A sibling of `path` no other writer uses (process id and a random token), renamed into place when complete."""
-    return path.with_name(f".{path.name}.{os.getpid()}.{uuid.uuid4().hex[:8]}.tmp")
 
 
 def save_checkpoint(path: str | os.PathLike, learner_name: str, state: dict[str, Any]) -> Path:
@@ -43,12 +39,8 @@ def save_checkpoint(path: str | os.PathLike, learner_name: str, state: dict[str,
         "sha256": hashlib.sha256(blob).hexdigest(),
         "state": torch.frombuffer(blob, dtype=torch.uint8) if len(blob) else torch.empty(0, dtype=torch.uint8),
     }
-    tmp = unique_temporary(path)
-    try:
+    with atomic_path(path) as tmp:
         torch.save(payload, tmp)
-        os.replace(tmp, path)
-    finally:
-        tmp.unlink(missing_ok=True)
     return path
 
 

@@ -27,9 +27,10 @@ from typing import Any
 
 import numpy as np
 
-from learners.common.checkpoint import CheckpointError, load_checkpoint, save_checkpoint, unique_temporary
+from learners.common.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
 from learners.common.evaluation import evaluate
 from ma_offline_envs import MultiAgentDataset
+from ma_offline_envs.data.files import atomic_path, write_atomic
 from ma_offline_envs.data.locks import try_lock
 
 CHECKPOINT = "checkpoint.pt"
@@ -140,13 +141,11 @@ def run_folder(out: Path) -> Iterator[None]:
 
 
 def _write_csv(path: Path, history: list[dict[str, Any]]) -> None:
-    tmp = unique_temporary(path)
     fields = list(dict.fromkeys(k for row in history for k in row))
-    with open(tmp, "w", newline="") as f:
+    with atomic_path(path) as tmp, open(tmp, "w", newline="") as f:
         writer = csv.DictWriter(f, fieldnames=fields)
         writer.writeheader()
         writer.writerows(history)
-    os.replace(tmp, path)
 
 
 def _tensorboard(out_dir: Path | None):
@@ -216,9 +215,7 @@ def _train(
                 record["extended_from_steps"] = int(state["target_steps"])
                 if progress:
                     print(f"extending {out} from {state['target_steps']} to {config.steps} steps (at step {step})", file=sys.stderr)
-        tmp = unique_temporary(out / "config.json")
-        tmp.write_text(json.dumps(record, indent=2))
-        os.replace(tmp, out / "config.json")
+        write_atomic(out / "config.json", json.dumps(record, indent=2))
     writer = _tensorboard(out)
     device = getattr(learner, "device", "cpu")
     bar = _progress_bar(config.steps, step, learner_name) if progress else None

@@ -143,8 +143,9 @@ def summary_table(results: list[dict[str, Any]], config: SweepConfig, key: str =
 def markdown_table(results: list[dict[str, Any]], config: SweepConfig) -> str:
     lines = [
         f"{config.seeds} seeds, preset `{config.preset}`, {config.steps} updates (the CAST-BCQ release: 2e4 on MuJoCo), "
-        f"final evaluation over {config.eval_episodes} episodes. Normalized = 100 * (R - random) / (expert - random) "
-        "with each dataset's own references (our uniform-random and expert-policy returns).",
+        f"final evaluation over {config.eval_episodes} episodes. Normalized = 100 * (R - random) / (reference - random) "
+        "with each dataset's own references (our uniform-random return and its ref_max_score: the expert policy's, "
+        "or the upper behavior level's where a dataset has no expert).",
         "",
     ]
     success = _with_success(results)

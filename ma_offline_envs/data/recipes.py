@@ -428,23 +428,38 @@ for _task, (_version, _stems) in POLICY_REVISIONS.items():
 
 # --- SMAX (the optional extra `smax`) ---------------------------------------
 # Maps whose IPPO behavior policies are trained by datasets/behavior/train_ippo_smax.py; a map's datasets are known IDs
-# only once its policies ship (`smax_policies_shipped`).
-SMAX_DATASET_MAPS = ("3s_vs_3z", "2s3z", "10m_vs_11m")
+# only once its policies ship (`smax_policies_shipped`). Each map has two behavior levels, lower then upper. "expert"
+# names only a policy that wins at least half of its evaluation games (datasets/behavior/select_smax_policies.py); no
+# run on 10m_vs_11m got there (datasets/README.md), so its levels are "poor" (OG-MARL's name) and "medium".
+SMAX_LEVELS = {"3s_vs_3z": ("medium", "expert"), "2s3z": ("medium", "expert"), "10m_vs_11m": ("poor", "medium")}
+SMAX_DATASET_MAPS = tuple(SMAX_LEVELS)
 SMAX_EPISODES = 3000
 SMAX_MAX_CYCLES = 100  # the environment's default step limit, recorded in every dataset's env_kwargs
-SMAX_KINDS = ("medium-expert", *LEVELS)
+
+
+def smax_levels(map_name: str) -> tuple[str, str]:
+    """The map's (lower, upper) behavior levels, e.g. ``("medium", "expert")``."""
+    if map_name not in SMAX_LEVELS:
+        raise ValueError(f"no SMAX datasets for map {map_name!r}; maps with datasets are {list(SMAX_LEVELS)}")
+    return SMAX_LEVELS[map_name]
+
+
+def smax_kinds(map_name: str) -> tuple[str, str, str]:
+    """The map's dataset kinds: the uncoordinated mixture (``medium-expert``) and one per level."""
+    lower, upper = smax_levels(map_name)
+    return f"{lower}-{upper}", lower, upper
 
 
 def smax_policy_name(map_name: str, level: str) -> str:
     """The shipped files' stem, e.g. ``smax-3s_vs_3z-expert``; `RANDOM` names the card of uniform available actions."""
-    if level not in (*LEVELS, RANDOM):
-        raise ValueError(f"unknown behavior level {level!r}; levels are {[*LEVELS, RANDOM]}")
+    if level not in (*smax_levels(map_name), RANDOM):
+        raise ValueError(f"unknown behavior level {level!r} for {map_name}; levels are {[*smax_levels(map_name), RANDOM]}")
     return f"smax-{map_name}-{'random' if level == RANDOM else level}"
 
 
 def smax_policies_shipped(map_name: str) -> bool:
-    """Whether the map's medium and expert policies ship with this package (its datasets are known IDs only then)."""
-    return all((POLICY_DIR / f"{smax_policy_name(map_name, level)}.json").is_file() for level in LEVELS)
+    """Whether both of the map's policies ship with this package (its datasets are known IDs only then)."""
+    return all((POLICY_DIR / f"{smax_policy_name(map_name, level)}.json").is_file() for level in smax_levels(map_name))
 
 
 def smax_episodes(
@@ -459,9 +474,9 @@ def smax_episodes(
 ) -> list[Episode]:
     """The episodes of ``smax/<map>-<kind>-vN``, recorded through the PettingZoo environment (jaxmarl for the env only).
 
-    ``medium-expert`` draws every ally's level per episode, independently and
-    balanced over all 2^N assignments (`balanced_assignments`); ``medium`` and
-    ``expert`` give every ally that level. An ally samples its level's IPPO
+    The mixture (``medium-expert``, or the map's `smax_kinds`) draws every
+    ally's level per episode, independently and balanced over all 2^N
+    assignments (`balanced_assignments`); a level's name gives every ally that level. An ally samples its level's IPPO
     actor over its available actions, run in numpy on its observation, with the
     episode's generator (seeded by the episode's seed). `policy_files` maps a
     level to its actor file (default: the shipped ones).
@@ -471,14 +486,15 @@ def smax_episodes(
 
     env = parallel_env(map_name, max_cycles=max_cycles)
     agents = list(env.possible_agents)
-    if kind == "medium-expert":
+    mixture, *levels = smax_kinds(map_name)
+    if kind == mixture:
         schedule = np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(1,)))  # independent of the episode seeds
-        behaviors = balanced_assignments(agents, LEVELS, episodes, schedule)
-    elif kind in LEVELS:
+        behaviors = balanced_assignments(agents, levels, episodes, schedule)
+    elif kind in levels:
         behaviors = [dict.fromkeys(agents, kind)] * episodes
     else:
-        raise ValueError(f"unknown SMAX dataset kind {kind!r}; kinds are {list(SMAX_KINDS)}")
-    files = policy_files or {level: str(POLICY_DIR / f"{smax_policy_name(map_name, level)}.safetensors") for level in LEVELS}
+        raise ValueError(f"unknown SMAX dataset kind {kind!r} for {map_name}; kinds are {list(smax_kinds(map_name))}")
+    files = policy_files or {level: str(POLICY_DIR / f"{smax_policy_name(map_name, level)}.safetensors") for level in levels}
     actors = {level: load_smax_policy(files[level]) for level in {level for b in behaviors for level in b.values()}}
 
     def joint_policy(labels: dict[str, str]) -> Callable[[dict, np.random.Generator], dict]:
@@ -499,13 +515,17 @@ def smax_episodes(
 
 
 def _smax_references(map_name: str) -> dict[str, float]:
-    """Ours from the shipped cards: uniform available actions' and the expert behavior policy's mean returns and win rates."""
-    random_card, expert_card = (shipped_card(smax_policy_name(map_name, level)) for level in (RANDOM, "expert"))
+    """Ours from the shipped cards: uniform available actions' and the upper behavior level's mean returns and win rates.
+
+    The upper level's win rate is keyed by its name (``expert_win_rate``, or ``medium_win_rate`` where the map has no expert).
+    """
+    upper = smax_levels(map_name)[1]
+    random_card, upper_card = (shipped_card(smax_policy_name(map_name, level)) for level in (RANDOM, upper))
     return {
         "ref_min_score": float(random_card["evaluation"]["return_mean"]),
-        "ref_max_score": float(expert_card["evaluation"]["return_mean"]),
+        "ref_max_score": float(upper_card["evaluation"]["return_mean"]),
         "random_win_rate": float(random_card["evaluation"]["win_rate"]),
-        "expert_win_rate": float(expert_card["evaluation"]["win_rate"]),
+        f"{upper}_win_rate": float(upper_card["evaluation"]["win_rate"]),
     }
 
 
@@ -513,14 +533,17 @@ def smax_recipe(
     map_name: str, kind: str, version: int = 0, *, policy_files: dict[str, str] | None = None, max_cycles: int = SMAX_MAX_CYCLES
 ) -> Recipe:
     """The recipe of ``smax/<map>-<kind>-v<version>`` (`policy_files` and `max_cycles` other than the shipped ones: for tests)."""
-    levels = list(LEVELS) if kind == "medium-expert" else [kind]
+    mixture, lower, upper = smax_kinds(map_name)
+    if kind not in (mixture, lower, upper):
+        raise ValueError(f"unknown SMAX dataset kind {kind!r} for {map_name}; kinds are {[mixture, lower, upper]}")
+    levels = [lower, upper] if kind == mixture else [kind]
     stems = {level: smax_policy_name(map_name, level) for level in levels}
     files = policy_files or {level: f"ma_offline_envs/policies/{stems[level]}.safetensors" for level in levels}
     head = f"SMAX {map_name} (JaxMARL's heuristic enemy): {SMAX_EPISODES} episodes of up to {max_cycles} steps"
     policy = "IPPO actor (parameter-shared MLP), sampled over the available actions"
-    if kind == "medium-expert":
+    if kind == mixture:
         description = (
-            f"{head} from uncoordinated behavior: each episode assigns every ally medium or expert independently, "
+            f"{head} from uncoordinated behavior: each episode assigns every ally {lower} or {upper} independently, "
             f"all assignments equally often; an ally acts by its level's {policy}."
         )
     else:
@@ -536,7 +559,7 @@ def smax_recipe(
         description=description,
         env_id=None,
         pettingzoo_env_id=f"ma_offline_envs/smax-{map_name}-v0",
-        algorithm_name=f"IPPO ({'medium or expert per ally' if kind == 'medium-expert' else kind})",
+        algorithm_name=f"IPPO ({f'{lower} or {upper} per ally' if kind == mixture else kind})",
         episodes=SMAX_EPISODES,
         build=functools.partial(
             smax_episodes,
@@ -551,7 +574,7 @@ def smax_recipe(
             "max_cycles": max_cycles,
             "behavior_policies": dict(files),
             "action_sampling": "the actor's softmax over the available actions, inverse CDF of one uniform per ally and step",
-            "assignment": "balanced over all per-agent assignments, shuffled in blocks" if kind == "medium-expert" else "coordinated",
+            "assignment": "balanced over all per-agent assignments, shuffled in blocks" if kind == mixture else "coordinated",
         },
         env_kwargs={"max_cycles": max_cycles},
         input_files=input_files,
@@ -560,5 +583,5 @@ def smax_recipe(
 
 for _map in SMAX_DATASET_MAPS:
     if smax_policies_shipped(_map):
-        for _kind in SMAX_KINDS:
+        for _kind in smax_kinds(_map):
             _add(smax_recipe(_map, _kind))

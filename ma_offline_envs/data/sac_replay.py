@@ -32,7 +32,6 @@ from __future__ import annotations
 import hashlib
 import os
 import sys
-import tempfile
 import warnings
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -43,6 +42,7 @@ import gymnasium as gym
 import numpy as np
 
 from ma_offline_envs.data.dataset import Episode
+from ma_offline_envs.data.files import atomic_path
 
 SAC_LEARNING_STARTS = 10_000  # RL-Zoo's MuJoCo setting for SAC: uniformly random warm-up steps
 # The fields of MuJoCo's data that gymnasium-robotics' observations read (obsk.build_obs and its extra_obs).
@@ -209,16 +209,8 @@ def _save_stream(path: Path, stream: SimulationStream, sha256: str, recorded_by:
     }
     for f in DATA_FIELDS:
         arrays[f"data_{f}"] = np.concatenate([np.stack(d[f]) for d in stream.data])  # len + 1 rows per episode
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, suffix=".npz.tmp")
-    os.close(fd)
-    try:
-        with open(tmp, "wb") as f:
-            np.savez(f, **arrays)
-        os.replace(tmp, path)
-    finally:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
+    with atomic_path(path) as tmp, open(tmp, "wb") as f:
+        np.savez(f, **arrays)
 
 
 def _load_stream(path: Path) -> tuple[SimulationStream, str, str]:
