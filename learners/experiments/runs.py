@@ -233,7 +233,7 @@ def plot_curves(path: Path, results: list[dict[str, Any]], labels: list[str], ti
             mean, std = values.mean(axis=0), values.std(axis=0)
             (line,) = ax.plot(steps, mean, style, marker="o", markersize=3, label=label)  # markers: a run with one evaluation shows too
             ax.fill_between(steps, *np.clip([mean - std, mean + std], *bounds), color=line.get_color(), alpha=0.15)
-    ylabel = "evaluated return" if metric == "return" else "normalized score (100 = our expert, 0 = random)"
+    ylabel = "evaluated return" if metric == "return" else "normalized score (100 = ref_max_score, 0 = random)"
     axes[0, 0].set(xlabel="updates", ylabel=ylabel, title=title)
     if with_success:
         axes[0, 1].set(xlabel="updates", ylabel="success rate", ylim=(-0.05, 1.05), title=f"mean and std over {seeds} seeds")

@@ -7,7 +7,9 @@ like the paper's Fig. 4), a table of raw and normalized final returns
 (mean +- std over seeds) and the raw per-seed CSV. The normalization is
 D4RL's formula with *our* references, stored in each dataset:
 100 * (R - random) / (expert - random), random = the uniform policy's mean
-return, expert = our expert behavior policy's. An interrupted sweep resumes
+return, expert = the dataset's ref_max_score: our expert behavior policy's
+return, or the upper behavior level's where a dataset has no expert (SMAX
+10m_vs_11m). An interrupted sweep resumes
 without redoing finished runs; seeds, configs and package versions are recorded
 in ``sweep.json`` and each run's ``config.json``.
 """
