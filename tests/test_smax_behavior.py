@@ -283,6 +283,10 @@ def test_a_stopped_run_ships_only_by_its_best_checkpoint(tmp_path):
         script.read_run(tmp_path)
     config, records, last = script.read_run(tmp_path, "best")
     assert (config["updates"], [r["update"] for r in records], last) == (100, [20, 40], 60)
+    _, records, last = script.read_run(tmp_path, "best", until=30)  # the pick as it stood at update 30
+    assert ([r["update"] for r in records], last) == ([20], 20)
+    with pytest.raises(ValueError, match="needs --upper best"):
+        script.read_run(tmp_path, "final", until=30)
 
 
 def test_a_map_without_an_expert_names_its_datasets_by_its_levels():

@@ -23,7 +23,7 @@ datasets' PettingZoo environment over `--episodes` fixed-seed episodes. Uniform
 random play over the available actions gets a card too (``smax-<map>-random.json``):
 its return is the datasets' ``ref_min_score``.
 
-    python datasets/behavior/select_smax_policies.py [--episodes 100] [--run RUN_DIR] [--upper final|best] MAP
+    python datasets/behavior/select_smax_policies.py [--episodes 100] [--run RUN_DIR] [--upper final|best [--until UPDATE]] MAP
 """
 
 from __future__ import annotations
@@ -51,24 +51,30 @@ LOWER_TARGET, LOWER_RANGE = 0.5, (1 / 3, 2 / 3)
 UPPER_RULES = {"final": "the final checkpoint", "best": "the checkpoint of the highest win rate (the earliest on a tie)"}
 
 
-def rule(levels: tuple[str, str], upper_rule: str) -> str:
+def rule(levels: tuple[str, str], upper_rule: str, until: int | None = None) -> str:
     """The selection rule in words, for the cards."""
     lower, upper = levels
+    window = "" if until is None else f" up to update {until}"
     bar = f"at least {MIN_EXPERT_WIN_RATE}" if upper == "expert" else f"under {MIN_EXPERT_WIN_RATE}, so not an expert"
     return (
-        f"{upper}: {UPPER_RULES[upper_rule]} (win rate {bar}); {lower}: among earlier checkpoints with a win rate within "
+        f"{upper}: {UPPER_RULES[upper_rule]}{window} (win rate {bar}); {lower}: among earlier checkpoints with a win rate within "
         f"[1/3, 2/3] of the {upper}'s, the closest to {LOWER_TARGET} of it (the run's 256-episode evaluation)"
     )
 
 
-def read_run(run_dir: Path, upper_rule: str = "final") -> tuple[dict[str, Any], list[dict[str, Any]], int]:
-    """(config, records of the checkpoints whose actor is in the folder, last update trained).
+def read_run(run_dir: Path, upper_rule: str = "final", until: int | None = None) -> tuple[dict[str, Any], list[dict[str, Any]], int]:
+    """(config, records of the checkpoints whose actor is in the folder, last update considered).
 
     An unfinished run is an error under the final rule. A run committed part-way keeps only some actors
-    (every 100th update, say); the others cannot ship, so they are not candidates.
+    (every 100th update, say); the others cannot ship, so they are not candidates. `until` (best rule only)
+    ignores the checkpoints after that update: it repeats a pick made while the run was still training.
     """
     config = json.loads((run_dir / "config.json").read_text())
     records = [json.loads(line) for line in (run_dir / "checkpoints.jsonl").read_text().splitlines() if line.strip()]
+    if until is not None:
+        if upper_rule != "best":
+            raise ValueError("--until repeats a pick by the best checkpoint: it needs --upper best")
+        records = [r for r in records if r["update"] <= until]
     if not records or (upper_rule == "final" and records[-1]["update"] < config["updates"]):
         done = records[-1]["update"] if records else 0
         raise ValueError(f"{run_dir} has not finished ({done} of {config['updates']} updates); --upper best takes a stopped run")
@@ -222,13 +228,14 @@ def main() -> None:
     parser.add_argument("--episodes", type=int, default=100)
     parser.add_argument("--run", type=Path, default=None, help="run folder (default datasets/behavior/runs/smax-<map>-seed0)")
     parser.add_argument("--upper", choices=list(UPPER_RULES), default="final", help="which checkpoint is the upper level")
+    parser.add_argument("--until", type=int, default=None, help="with --upper best: only the checkpoints up to this update")
     args = parser.parse_args()
     run_dir = args.run or RUNS / f"smax-{args.map_name}-seed0"
     levels = smax_levels(args.map_name)
-    config, records, last_update = read_run(run_dir, args.upper)
+    config, records, last_update = read_run(run_dir, args.upper, args.until)
     chosen = select(records, config["updates"], levels, args.upper)
     for level, record in zip(levels, chosen, strict=True):
-        card = ship(args.map_name, level, record, config, run_dir, args.episodes, rule(levels, args.upper), last_update)
+        card = ship(args.map_name, level, record, config, run_dir, args.episodes, rule(levels, args.upper, args.until), last_update)
         print(f"{card['name']}: update {record['update']}, win rate {card['evaluation']['win_rate']:.3f}", flush=True)
     name = smax_policy_name(args.map_name, RANDOM)
     random_card = {
