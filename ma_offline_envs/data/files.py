@@ -1,7 +1,8 @@
 """Atomic file writes: a kill or an error leaves the old file or the new one, never half of one.
 
-Every writer of the project (dataset caches, learner checkpoints and logs, behavior-policy trainers) goes
-through `atomic_path`, so two processes writing beside each other never share a temporary name.
+Learner checkpoints and logs, the behavior-policy trainers' files and the SAC stream cache go through
+`atomic_path`, so two processes writing beside each other never share a temporary name. (A dataset is
+staged as a whole folder and renamed into place by `storage`.)
 """
 
 from __future__ import annotations
