@@ -450,6 +450,14 @@ def smax_kinds(map_name: str) -> tuple[str, str, str]:
     return f"{lower}-{upper}", lower, upper
 
 
+def smax_kind_levels(map_name: str, kind: str) -> list[str]:
+    """The behavior levels a dataset kind draws from: both for the mixture, one otherwise; an error for an unknown kind."""
+    mixture, lower, upper = smax_kinds(map_name)
+    if kind not in (mixture, lower, upper):
+        raise ValueError(f"unknown SMAX dataset kind {kind!r} for {map_name}; kinds are {[mixture, lower, upper]}")
+    return [lower, upper] if kind == mixture else [kind]
+
+
 def smax_policy_name(map_name: str, level: str) -> str:
     """The shipped files' stem, e.g. ``smax-3s_vs_3z-expert``; `RANDOM` names the card of uniform available actions."""
     if level not in (*smax_levels(map_name), RANDOM):
@@ -486,14 +494,12 @@ def smax_episodes(
 
     env = parallel_env(map_name, max_cycles=max_cycles)
     agents = list(env.possible_agents)
-    mixture, *levels = smax_kinds(map_name)
-    if kind == mixture:
+    levels = smax_kind_levels(map_name, kind)
+    if len(levels) > 1:
         schedule = np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(1,)))  # independent of the episode seeds
         behaviors = balanced_assignments(agents, levels, episodes, schedule)
-    elif kind in levels:
-        behaviors = [dict.fromkeys(agents, kind)] * episodes
     else:
-        raise ValueError(f"unknown SMAX dataset kind {kind!r} for {map_name}; kinds are {list(smax_kinds(map_name))}")
+        behaviors = [dict.fromkeys(agents, kind)] * episodes
     files = policy_files or {level: str(POLICY_DIR / f"{smax_policy_name(map_name, level)}.safetensors") for level in levels}
     actors = {level: load_smax_policy(files[level]) for level in {level for b in behaviors for level in b.values()}}
 
@@ -533,10 +539,8 @@ def smax_recipe(
     map_name: str, kind: str, version: int = 0, *, policy_files: dict[str, str] | None = None, max_cycles: int = SMAX_MAX_CYCLES
 ) -> Recipe:
     """The recipe of ``smax/<map>-<kind>-v<version>`` (`policy_files` and `max_cycles` other than the shipped ones: for tests)."""
+    levels = smax_kind_levels(map_name, kind)
     mixture, lower, upper = smax_kinds(map_name)
-    if kind not in (mixture, lower, upper):
-        raise ValueError(f"unknown SMAX dataset kind {kind!r} for {map_name}; kinds are {[mixture, lower, upper]}")
-    levels = [lower, upper] if kind == mixture else [kind]
     stems = {level: smax_policy_name(map_name, level) for level in levels}
     files = policy_files or {level: f"ma_offline_envs/policies/{stems[level]}.safetensors" for level in levels}
     head = f"SMAX {map_name} (JaxMARL's heuristic enemy): {SMAX_EPISODES} episodes of up to {max_cycles} steps"
