@@ -268,6 +268,66 @@ def register_commands(app: typer.Typer) -> None:
         render("cliffnav/random-v0", episode=None, pick="longest", out=out / "cliffnav-random-v0-longest-episode.png", seed=None, root=None)
         run_and_report(out / "gridworld", seeds=seeds, steps=steps, eval_every=max(1, steps // 10), eval_episodes=3, workers=workers)
 
+    bench = typer.Typer(help="A pre-registered benchmark (PROTOCOL.md): run its cells into the results store, make its report.")
+    app.add_typer(bench, name="bench", no_args_is_help=True)
+
+    @bench.command("run")
+    def bench_run(
+        protocol: Annotated[Path, typer.Argument(help="The protocol file, e.g. examples/results/mamujoco/benchmark/PROTOCOL.md.")],
+        store: Annotated[Optional[Path], typer.Option(help="The results store (default: store/ beside the protocol).")] = None,  # noqa: UP045
+        scratch: Annotated[
+            Optional[Path],  # noqa: UP045
+            typer.Option(help="Run folders, resumed after a kill (default: runs/bench/NAME); never read by the report."),
+        ] = None,
+        workers: Annotated[int, typer.Option(help="Runs at a time, one single-thread process each.")] = 1,
+        max_runs: Annotated[Optional[int], typer.Option(help="Stop after this many runs.")] = None,  # noqa: UP045
+        dry_run: Annotated[bool, typer.Option(help="Only print the cells to run next and their projected core-hours.")] = False,
+    ) -> None:
+        """Run the protocol's next cells (skipping those in the store), in its order; each finished run becomes a store file."""
+        from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+
+        from learners.experiments import bench as benchmark
+
+        spec = benchmark.read_protocol(protocol)
+        store = store if store is not None else protocol.parent / "store"
+        if workers < 1 or (max_runs is not None and max_runs < 1):
+            raise ValueError("--workers and --max-runs must be positive")
+        if dry_run:
+            for line in benchmark.dry_run_lines(spec, store, max_runs):
+                typer.echo(line)
+            return
+        scratch = scratch if scratch is not None else Path("runs") / "bench" / benchmark.slug(spec.name)
+        total = len(benchmark.pending_cells(spec, store)[:max_runs])
+        failed = []
+        columns = (TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn())
+        with Progress(*columns, console=Console(stderr=True)) as bar:
+            task = bar.add_task(f"bench {spec.name}", total=total)
+            for cell, path, error in benchmark.run_benchmark(spec, store, scratch, workers, max_runs):
+                if error is None:
+                    bar.console.print(f"[green]stored[/] {escape(cell.describe())}: {path}")
+                else:
+                    failed.append(f"{cell.describe()}: {error}")
+                    bar.console.print(f"[red]failed[/] {escape(cell.describe())}: {escape(error)} (traceback: its run folder's error.log)")
+                bar.advance(task)
+        if failed:
+            console.print(f"[bold red]error:[/] {len(failed)} of {total} runs failed: {escape('; '.join(failed))}", soft_wrap=True)
+            raise typer.Exit(1)
+        console.print(f"{total} runs stored in {store}; `ma-offline bench report {protocol}` makes the report")
+
+    @bench.command("report")
+    def bench_report(
+        protocol: Annotated[Path, typer.Argument(help="The protocol file, e.g. examples/results/mamujoco/benchmark/PROTOCOL.md.")],
+        store: Annotated[Optional[Path], typer.Option(help="The results store (default: store/ beside the protocol).")] = None,  # noqa: UP045
+        out: Annotated[Optional[Path], typer.Option(help="Report folder (default: the protocol's).")] = None,  # noqa: UP045
+    ) -> None:
+        """report.md, a performance profile and learning curves, from the verified store alone; INTERIM while cells are missing."""
+        from learners.experiments import bench as benchmark
+
+        spec = benchmark.read_protocol(protocol)
+        store = store if store is not None else protocol.parent / "store"
+        path = benchmark.write_report(spec, store, out if out is not None else protocol.parent)
+        console.print(f"report: {path}")
+
 
 CONFIG_FILE_KEYS = {"preset", "train", "hyperparameters"}
 # written into config.json by a run; ignored when read back

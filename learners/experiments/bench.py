@@ -1,0 +1,662 @@
+"""A pre-registered benchmark: a protocol file, a results store committed run by run, and a report made from the store alone.
+
+The protocol is a Markdown file (e.g. ``examples/results/mamujoco/benchmark/PROTOCOL.md``)
+whose last fenced ``json`` block is the machine-readable protocol: an amendment
+repeats the whole block, changed, in a dated section below the first one, so
+the block in force is always the last. It names the learners, the groups of
+(datasets, seeds, learners) with their role ("decisive", "descriptive",
+"arm"), the training budget (fields of `TrainConfig`), the order of the cells,
+the score rule, the statistics and the decision rule.
+
+Every finished run becomes one JSON file in the store, ``STORE/<dataset>/<learner>-seed<k>.json``:
+its cell, full learner config, TrainConfig, the dataset's ID, sha256 and
+reference scores, every evaluation row (the controls' columns included), CPU
+and wall seconds, the CPU model, the package versions and git commit, and a
+sha256 over its own canonical content. Reading the store recomputes that sha256
+and checks the file against the protocol's cell, so a tampered or misplaced
+file is refused. Runs train in a scratch folder (``runs/bench/<name>/...``)
+that resumes from its checkpoint after a kill; only the store is committed, and
+the report never reads the scratch folders.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+import os
+import platform
+import re
+import subprocess
+import time
+import traceback
+from collections.abc import Iterator
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from dataclasses import asdict, dataclass, field
+from datetime import datetime, timezone
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+from learners.experiments import stats
+from learners.experiments.runs import ERROR_LOG, die_with_parent, plot_curves, slug, versions
+from ma_offline_envs.data.files import contained, write_atomic
+
+if TYPE_CHECKING:
+    from learners.common.training import TrainConfig
+
+STORE_FORMAT = "ma-offline-bench-run/1"
+ROLES = ("decisive", "descriptive", "arm")
+ORDER_KEYS = ("seed", "group", "dataset", "learner")
+PROTOCOL_KEYS = ("name", "preset", "train", "learners", "groups", "order", "score", "statistics", "decision")
+JSON_BLOCK = re.compile(r"^```json[ \t]*\n(.*?)^```[ \t]*$", re.DOTALL | re.MULTILINE)
+REPORT = "report.md"
+
+
+class ProtocolError(ValueError):
+    """A protocol file that cannot be read or is incomplete."""
+
+
+class StoreError(ValueError):
+    """A store file that fails its checksum, lies in the wrong place or does not match the protocol's cell."""
+
+
+@dataclass(frozen=True)
+class Cell:
+    """One run of the protocol: a learner (by its protocol name) on a dataset with a seed."""
+
+    role: str
+    dataset: str
+    name: str  # the protocol's name of the learner entry, e.g. "CAST-BCQ (state)"
+    learner: str  # registry name
+    hyperparameters: dict[str, Any] = field(hash=False)
+    requires: dict[str, Any] = field(hash=False)
+    seed: int = 0
+
+    @property
+    def key(self) -> str:
+        return f"{slug(self.dataset)}/{slug(self.name)}-seed{self.seed}"
+
+    def describe(self) -> str:
+        return f"{self.name} on {self.dataset} seed {self.seed}"
+
+    def summary(self) -> dict[str, Any]:
+        return {"role": self.role, "dataset": self.dataset, "name": self.name, "learner": self.learner, "seed": self.seed}
+
+
+@dataclass(frozen=True)
+class Protocol:
+    path: Path
+    spec: dict[str, Any] = field(hash=False)
+    sha256: str  # of the json block in force
+    cells: tuple[Cell, ...]
+
+    @property
+    def name(self) -> str:
+        return self.spec["name"]
+
+    def train_config(self, seed: int) -> TrainConfig:
+        """The run's `TrainConfig`: the protocol's budget and evaluation schedule, with the cell's seed."""
+        from learners.common.training import TrainConfig
+
+        try:
+            return TrainConfig(**self.spec["train"], seed=seed)
+        except TypeError as err:
+            raise ProtocolError(f"{self.path}: its 'train' does not fit this tree's TrainConfig ({err})") from None
+
+    def controls(self, name: str) -> list[str]:
+        return list(self.spec["learners"][name].get("controls", []))
+
+
+def read_protocol(path: str | os.PathLike) -> Protocol:
+    """The protocol in force: the last ``json`` block of the file, checked, with its cells in the protocol's order."""
+    path = Path(path)
+    try:
+        text = path.read_text()
+    except OSError as err:
+        raise ProtocolError(f"cannot read the protocol {path}: {err.strerror or err}") from None
+    blocks = JSON_BLOCK.findall(text)
+    if not blocks:
+        raise ProtocolError(f"{path} has no fenced json block (the machine-readable protocol)")
+    try:
+        spec = json.loads(blocks[-1])
+    except json.JSONDecodeError as err:
+        raise ProtocolError(f"{path}: the last json block is not valid JSON ({err})") from None
+    missing = [key for key in PROTOCOL_KEYS if key not in spec]
+    if missing:
+        raise ProtocolError(f"{path}: the protocol lacks {', '.join(missing)}")
+    if sorted(spec["order"]) != sorted(ORDER_KEYS):
+        raise ProtocolError(f"{path}: 'order' must list each of {', '.join(ORDER_KEYS)} once, got {spec['order']}")
+    cells = []
+    for g, group in enumerate(spec["groups"]):
+        if group.get("role") not in ROLES:
+            raise ProtocolError(f"{path}: group {g} has role {group.get('role')!r}; roles are {', '.join(ROLES)}")
+        if not isinstance(group.get("seeds"), int) or group["seeds"] < 1:
+            raise ProtocolError(f"{path}: group {g} needs a positive number of seeds")
+        for name in group["learners"]:
+            if name not in spec["learners"]:
+                raise ProtocolError(f"{path}: group {g} names learner {name!r}, which 'learners' does not define")
+        for d, dataset in enumerate(group["datasets"]):
+            for n, name in enumerate(group["learners"]):
+                entry = spec["learners"][name]
+                for seed in range(group["seeds"]):
+                    place = {"seed": seed, "group": g, "dataset": d, "learner": n}
+                    cell = Cell(
+                        group["role"], dataset, name, entry["learner"], entry.get("hyperparameters", {}), entry.get("requires", {}), seed
+                    )
+                    cells.append((tuple(place[k] for k in spec["order"]), cell))
+    ordered = [cell for _, cell in sorted(cells, key=lambda pair: pair[0])]
+    keys = [cell.key for cell in ordered]
+    if len(set(keys)) != len(keys):
+        raise ProtocolError(f"{path}: a (dataset, learner, seed) appears twice")
+    digest = hashlib.sha256(blocks[-1].encode()).hexdigest()
+    return Protocol(path, spec, digest, tuple(ordered))
+
+
+# --- the store ----------------------------------------------------------------------------------------------------
+
+
+def _finite(value: Any) -> Any:
+    """JSON without NaN or infinity (the locomotion tasks' success rate is NaN): those become null."""
+    if isinstance(value, float):
+        return value if math.isfinite(value) else None
+    if isinstance(value, dict):
+        return {str(k): _finite(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [_finite(v) for v in value]
+    if isinstance(value, np.generic):
+        return _finite(value.item())
+    return value
+
+
+def canonical_sha256(record: dict[str, Any]) -> str:
+    """sha256 of the record without its own "sha256", as sorted compact JSON."""
+    body = {k: v for k, v in record.items() if k != "sha256"}
+    return hashlib.sha256(json.dumps(body, sort_keys=True, separators=(",", ":"), allow_nan=False).encode()).hexdigest()
+
+
+def store_path(store: Path, cell: Cell) -> Path:
+    return contained(store / f"{cell.key}.json", store, "the results store")
+
+
+def write_record(store: Path, cell: Cell, record: dict[str, Any]) -> Path:
+    """Seal the record with its sha256 and write it atomically to the cell's file."""
+    record = _finite(record)
+    record["sha256"] = canonical_sha256(record)
+    path = store_path(store, cell)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    write_atomic(path, json.dumps(record, indent=1, sort_keys=True, allow_nan=False) + "\n")
+    return path
+
+
+def read_record(path: Path) -> dict[str, Any]:
+    """A store file whose sha256 matches its content; else `StoreError`."""
+    try:
+        record = json.loads(path.read_text())
+    except (OSError, json.JSONDecodeError) as err:
+        raise StoreError(f"{path}: not a readable JSON store file ({err})") from None
+    if not isinstance(record, dict) or record.get("format") != STORE_FORMAT:
+        raise StoreError(f"{path}: not a store file of format {STORE_FORMAT}")
+    try:
+        digest = canonical_sha256(record)
+    except ValueError:  # NaN or infinity: never written by `write_record`
+        digest = None
+    if record.get("sha256") != digest:
+        raise StoreError(f"{path}: its content does not match its sha256 (edited or damaged); refusing it")
+    return record
+
+
+def _check_cell(protocol: Protocol, cell: Cell, record: dict[str, Any], path: Path) -> None:
+    """The record must be the cell's run, under the protocol's preset, hyperparameters and budget."""
+    wanted = {"cell": cell.summary(), "preset": protocol.spec["preset"], "hyperparameters": cell.hyperparameters}
+    got = {"cell": record.get("cell"), "preset": record.get("preset"), "hyperparameters": record.get("hyperparameters")}
+    differing = [key for key in wanted if _finite(wanted[key]) != got[key]]
+    train = record.get("train", {})
+    differing += [f"train.{key}" for key, value in {**protocol.spec["train"], "seed": cell.seed}.items() if train.get(key) != value]
+    if differing:
+        raise StoreError(f"{path}: not the protocol's run of {cell.describe()} (it differs in {', '.join(differing)})")
+    rows = record.get("evaluations") or []
+    if not rows or rows[-1].get("step") != protocol.spec["train"]["steps"]:
+        raise StoreError(f"{path}: the run did not reach step {protocol.spec['train']['steps']}")
+
+
+def read_store(protocol: Protocol, store: Path) -> tuple[dict[str, dict[str, Any]], list[Path]]:
+    """The verified records of the protocol's cells, by cell key, and the store files that belong to no cell."""
+    by_key = {cell.key: cell for cell in protocol.cells}
+    records, extra = {}, []
+    for path in sorted(store.glob("*/*.json")) if store.is_dir() else []:
+        key = path.relative_to(store).with_suffix("").as_posix()
+        record = read_record(path)
+        if key not in by_key:
+            extra.append(path)
+            continue
+        _check_cell(protocol, by_key[key], record, path)
+        records[key] = record
+    return records, extra
+
+
+# --- running cells ------------------------------------------------------------------------------------------------
+
+
+def cpu_model() -> str:
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or platform.machine()
+
+
+def git_state() -> dict[str, Any]:
+    """The commit of the tree that ran, and whether its tracked files had changes (None outside a git checkout)."""
+    root = Path(__file__).resolve().parents[2]
+
+    def git(*args: str) -> str | None:
+        try:
+            done = subprocess.run(["git", "-C", str(root), *args], capture_output=True, text=True, timeout=30)
+        except (OSError, subprocess.TimeoutExpired):
+            return None
+        return done.stdout.strip() if done.returncode == 0 else None
+
+    commit = git("rev-parse", "HEAD")
+    changes = git("status", "--porcelain", "--untracked-files=no") if commit else None
+    return {"commit": commit, "dirty": None if changes is None else bool(changes)}
+
+
+def _logged_step(folder: Path) -> int:
+    """The last step a run folder's progress.csv records (0 for a fresh folder): where this attempt's timing starts."""
+    try:
+        lines = (folder / "progress.csv").read_text().splitlines()
+        return int(lines[-1].split(",", 1)[0]) if len(lines) > 1 else 0
+    except (OSError, ValueError):
+        return 0
+
+
+def run_folder(scratch: Path, cell: Cell) -> Path:
+    return contained(scratch / slug(cell.dataset) / slug(cell.name) / f"seed{cell.seed}", scratch, "the scratch folder")
+
+
+def run_cell(protocol: Protocol, cell: Cell, store: Path, scratch: Path) -> Path:
+    """Train one cell in its scratch folder (resuming it if present) and write its store file; returns that file."""
+    os.environ["OMP_NUM_THREADS"] = "1"
+    import torch
+
+    torch.set_num_threads(1)
+    import learners
+    from learners.common.training import learner_config
+    from learners.experiments.runs import _dataset
+
+    train = protocol.train_config(cell.seed)
+    dataset = _dataset(cell.dataset, None)
+    preset = protocol.spec["preset"]
+    learner = learners.make(cell.learner, learners.LearnerSpec.from_dataset(dataset), seed=cell.seed, preset=preset, **cell.hyperparameters)
+    run_config = {"label": cell.name, "preset": preset, "hyperparameters": cell.hyperparameters}
+    resolved = learner_config(learner, run_config)
+    wrong = {k: resolved.get(k) for k, v in cell.requires.items() if resolved.get(k) != v}
+    if wrong:
+        raise ProtocolError(f"{cell.describe()}: the protocol requires {cell.requires}, this tree's learner has {wrong}")
+    folder = run_folder(scratch, cell)
+    timed_from = _logged_step(folder)
+    cpu, wall = time.process_time(), time.perf_counter()
+    history = learners.train(learner, dataset, train, learner_name=cell.learner, out_dir=folder, run_config=run_config)
+    cpu, wall = time.process_time() - cpu, time.perf_counter() - wall
+    ours = dataset.metadata.get("ma_offline_envs", {})
+    record = {
+        "format": STORE_FORMAT,
+        "protocol": {"name": protocol.name, "sha256": protocol.sha256},
+        "cell": cell.summary(),
+        "preset": preset,
+        "hyperparameters": cell.hyperparameters,
+        "learner_config": resolved,
+        "train": asdict(train),
+        "dataset": {
+            "id": dataset.dataset_id,
+            "sha256": ours.get("checksum", {}).get("digest"),
+            "ref_min_score": dataset.reference_scores.get("ref_min_score"),
+            "ref_max_score": dataset.reference_scores.get("ref_max_score"),
+        },
+        "evaluations": history,
+        "cpu_seconds": cpu,
+        "wall_seconds": wall,
+        "timed_from_step": timed_from,  # a resumed run's earlier attempts are not in the seconds above
+        "cpu_model": cpu_model(),
+        "versions": versions(),
+        "git": git_state(),
+        "finished": datetime.now(timezone.utc).isoformat(timespec="seconds"),
+    }
+    return write_record(store, cell, json.loads(json.dumps(record, default=str)))
+
+
+def _attempt(protocol: Protocol, cell: Cell, store: Path, scratch: Path) -> tuple[Path | None, str | None]:
+    """(store file, None), or (None, the error's line) with the traceback in the run folder's error.log."""
+    try:
+        return run_cell(protocol, cell, store, scratch), None
+    except Exception as err:  # one run's failure must not end the others
+        folder = run_folder(scratch, cell)
+        folder.mkdir(parents=True, exist_ok=True)
+        write_atomic(folder / ERROR_LOG, traceback.format_exc())
+        return None, f"{type(err).__name__}: {err}"
+
+
+def pending_cells(protocol: Protocol, store: Path) -> list[Cell]:
+    """The protocol's cells without a store file, in the protocol's order."""
+    records, _ = read_store(protocol, store)
+    return [cell for cell in protocol.cells if cell.key not in records]
+
+
+def run_benchmark(
+    protocol: Protocol, store: Path, scratch: Path, workers: int = 1, max_runs: int | None = None, progress: bool = True
+) -> Iterator[tuple[Cell, Path | None, str | None]]:
+    """Run the next pending cells, `workers` single-thread processes at a time; yields (cell, store file or None, error or None)."""
+    import ma_offline_envs
+
+    cells = pending_cells(protocol, store)[:max_runs]
+    for cell in cells:
+        protocol.train_config(cell.seed)  # a protocol this tree cannot train fails before any run starts
+    for dataset_id in dict.fromkeys(cell.dataset for cell in cells):
+        ma_offline_envs.load_dataset(dataset_id, progress=progress)  # build each one once, before workers read it
+    if workers <= 1:
+        for cell in cells:
+            yield (cell, *_attempt(protocol, cell, store, scratch))
+        return
+    os.environ["OMP_NUM_THREADS"] = "1"  # inherited by the workers
+    with ProcessPoolExecutor(max_workers=workers, initializer=die_with_parent) as pool:
+        futures = {pool.submit(_attempt, protocol, cell, store, scratch): cell for cell in cells}
+        for future in as_completed(futures):
+            yield (futures[future], *future.result())
+
+
+# --- projection ---------------------------------------------------------------------------------------------------
+
+
+def evaluation_episodes(protocol: Protocol, controls: int) -> int:
+    """Episodes one run evaluates: the policy at every evaluation plus each of its `controls` where they run."""
+    train = protocol.train_config(0)
+    steps = sorted({*range(train.eval_every, train.steps + 1, train.eval_every), train.steps})
+    return sum(train.episodes_at(s) * (1 + (controls if train.controls_at(s) else 0)) for s in steps)
+
+
+def projected_seconds(protocol: Protocol, cell: Cell, records: dict[str, dict[str, Any]]) -> tuple[float | None, str]:
+    """A cell's CPU seconds: measured in the store (same learner entry and dataset), else from the protocol's rates."""
+    steps = protocol.spec["train"]["steps"]
+    measured = [
+        r["cpu_seconds"] * steps / (steps - r["timed_from_step"])
+        for r in records.values()
+        if r["cell"]["name"] == cell.name and r["cell"]["dataset"] == cell.dataset and r["timed_from_step"] < steps
+    ]
+    if measured:
+        return float(np.mean(measured)), f"measured ({len(measured)} run{'s' * (len(measured) > 1)})"
+    projection = protocol.spec.get("projection", {})
+    task = cell.dataset.split("/")[1] if cell.dataset.count("/") >= 2 else cell.dataset
+    rate = projection.get("updates_per_cpu_second", {}).get(cell.learner, {}).get(task)
+    if rate is None:
+        return None, "no rate"
+    episodes = evaluation_episodes(protocol, len(protocol.controls(cell.name)))
+    return steps / rate + episodes * projection.get("evaluation_cpu_seconds_per_episode", 0.0), "protocol rate"
+
+
+def dry_run_lines(protocol: Protocol, store: Path, max_runs: int | None = None) -> list[str]:
+    """The cells `run` would train next, in order, with projected core-hours, and the totals by role."""
+    records, _ = read_store(protocol, store)
+    pending = [cell for cell in protocol.cells if cell.key not in records]
+    planned = pending[:max_runs]
+    lines = [
+        f"protocol {protocol.name} ({protocol.path}): {len(protocol.cells)} cells, {len(records)} in the store, "
+        f"{len(pending)} to run; planned now: {len(planned)}",
+        f"{'#':>3}  {'role':<11} {'dataset':<42} {'learner':<18} {'seed':>4} {'core-h':>7}  projected from",
+    ]
+    totals: dict[str, float] = {}
+    unknown = 0
+    for i, cell in enumerate(planned, 1):
+        seconds, source = projected_seconds(protocol, cell, records)
+        hours = "?" if seconds is None else f"{seconds / 3600:.2f}"
+        lines.append(f"{i:>3}  {cell.role:<11} {cell.dataset:<42} {cell.name:<18} {cell.seed:>4} {hours:>7}  {source}")
+        if seconds is None:
+            unknown += 1
+        else:
+            totals[cell.role] = totals.get(cell.role, 0.0) + seconds / 3600
+    summary = ", ".join(f"{role} {hours:.1f}" for role, hours in totals.items())
+    without = f"; cells without a rate: {unknown}" if unknown else ""
+    lines.append(f"projected core-hours: {sum(totals.values()):.1f} ({summary or 'none'}){without}")
+    return lines
+
+
+# --- the report ---------------------------------------------------------------------------------------------------
+
+
+def run_score(record: dict[str, Any], column: str, last: int) -> float | None:
+    """The normalized mean of `column` over the run's last `last` evaluations (None where a row lacks it)."""
+    values = [row.get(column) for row in record["evaluations"][-last:]]
+    if len(values) < last or any(v is None for v in values):
+        return None
+    lo, hi = record["dataset"]["ref_min_score"], record["dataset"]["ref_max_score"]
+    if lo is None or hi is None:
+        raise StoreError(f"{record['cell']['dataset']} has no reference scores in the store; cannot normalize")
+    return 100.0 * (float(np.mean(values)) - lo) / (hi - lo)
+
+
+@dataclass
+class Scores:
+    """Normalized run scores by (dataset, entry) and each run's curve; an entry is a learner or "LEARNER [control]"."""
+
+    runs: dict[tuple[str, str], dict[int, float]] = field(default_factory=dict)
+    raw: dict[tuple[str, str], dict[int, float]] = field(default_factory=dict)
+    curves: dict[tuple[str, str], list[dict[str, Any]]] = field(default_factory=dict)
+    entries: list[str] = field(default_factory=list)
+
+    def tasks(self, entry: str, datasets: list[str]) -> list[np.ndarray] | None:
+        """The entry's scores on each dataset, or None if it lacks runs on one of them."""
+        found = [np.array(list(self.runs.get((d, entry), {}).values())) for d in datasets]
+        return found if all(len(f) for f in found) else None
+
+
+def collect_scores(protocol: Protocol, records: dict[str, dict[str, Any]]) -> Scores:
+    column, last = protocol.spec["score"]["column"], protocol.spec["score"]["last_evaluations"]
+    scores = Scores()
+    for cell in protocol.cells:
+        record = records.get(cell.key)
+        if record is None:
+            continue
+        for entry, col in [(cell.name, column)] + [(f"{cell.name} [{c}]", f"{c}_{column}") for c in protocol.controls(cell.name)]:
+            value = run_score(record, col, last)
+            if value is None:
+                continue
+            if entry not in scores.entries:
+                scores.entries.append(entry)
+            scores.runs.setdefault((cell.dataset, entry), {})[cell.seed] = value
+            scores.raw.setdefault((cell.dataset, entry), {})[cell.seed] = float(np.mean([r[col] for r in record["evaluations"][-last:]]))
+            lo, hi = record["dataset"]["ref_min_score"], record["dataset"]["ref_max_score"]
+            curve = [
+                (r["step"], r[col], math.nan, 100.0 * (r[col] - lo) / (hi - lo)) for r in record["evaluations"] if r.get(col) is not None
+            ]
+            scores.curves.setdefault((cell.dataset, entry), []).append({"label": entry, "seed": cell.seed, "curve": curve})
+    return scores
+
+
+def _datasets(protocol: Protocol, role: str | None = None) -> list[str]:
+    groups = [g for g in protocol.spec["groups"] if role is None or g["role"] == role]
+    return list(dict.fromkeys(d for g in groups for d in g["datasets"]))
+
+
+def _planned_entries(protocol: Protocol, dataset: str) -> list[str]:
+    """The learners the protocol trains on `dataset`, each followed by its controls, in the protocol's order."""
+    names = dict.fromkeys(cell.name for cell in protocol.cells if cell.dataset == dataset)
+    return [entry for name in names for entry in [name, *(f"{name} [{c}]" for c in protocol.controls(name))]]
+
+
+def verdict(protocol: Protocol, scores: Scores, options: dict[str, Any]) -> tuple[bool | None, list[str]]:
+    """The decision rule on the runs in the store: (holds, lines); holds is None while a named learner lacks a decisive task."""
+    rule = protocol.spec["decision"]
+    datasets = _datasets(protocol, rule["role"])
+    mine = scores.tasks(rule["method"], datasets)
+    lines, outcomes = [], []
+    for baseline in rule["baselines"]:
+        theirs = scores.tasks(baseline, datasets)
+        if mine is None or theirs is None:
+            lines.append(f"- P({rule['method']} > {baseline}): not computable yet (a {rule['role']} task has no run of one of them)")
+            outcomes.append(None)
+            continue
+        estimate = stats.improvement_estimate(mine, theirs, **options)
+        outcomes.append(estimate.low > rule["lower_bound_above"])
+        relation = "above" if outcomes[-1] else "not above"
+        lines.append(f"- P({rule['method']} > {baseline}) = {estimate}: lower bound {relation} {rule['lower_bound_above']}")
+    holds = False if False in outcomes else None if None in outcomes else True
+    return holds, lines
+
+
+def _bootstrap_options(protocol: Protocol) -> dict[str, Any]:
+    s = protocol.spec["statistics"]
+    return {"resamples": s["bootstrap_resamples"], "seed": s["bootstrap_seed"], "confidence": s["confidence"]}
+
+
+def report_markdown(protocol: Protocol, records: dict[str, dict[str, Any]], extra: list[Path], figures: list[str]) -> str:
+    options = _bootstrap_options(protocol)
+    scores = collect_scores(protocol, records)
+    missing = [cell for cell in protocol.cells if cell.key not in records]
+    decisive_missing = [cell for cell in missing if cell.role == protocol.spec["decision"]["role"]]
+    level = f"{100 * options['confidence']:.0f}%"
+    title = f"# Benchmark report: {protocol.name}"
+    if missing:
+        title += f" (INTERIM: {len(records)} of {len(protocol.cells)} cells in the store)"
+    lines = [
+        title,
+        "",
+        f"Made by `ma-offline bench report {protocol.path}` from the store alone: {len(records)} run files, each verified by "
+        f"its sha256 and against its protocol cell. Protocol json sha256 `{protocol.sha256[:16]}`. "
+        f"Score: the mean of a run's last {protocol.spec['score']['last_evaluations']} evaluations, normalized "
+        "100 * (R - random) / (reference - random) with the dataset's own references. Intervals: "
+        f"{level} percentile bootstrap, {options['resamples']} resamples, seed {options['seed']} (stratified across tasks).",
+        "",
+        "## Verdict",
+        "",
+    ]
+    holds, rule_lines = verdict(protocol, scores, options)
+    rule = protocol.spec["decision"]
+    statement = "holds" if holds else "does not hold at this budget"
+    if holds is None:
+        statement = "cannot be decided yet"
+    prefix = f"INTERIM ({len(decisive_missing)} {rule['role']} cells missing): on the runs so far, " if decisive_missing else ""
+    lines += [
+        f"{prefix}the paper's claim **{statement}**: the rule asks that on the {rule['role']} tasks the lower bound of "
+        f"P({rule['method']} > X) exceed {rule['lower_bound_above']} for each X of {', '.join(rule['baselines'])}.",
+        "",
+        *rule_lines,
+        "",
+    ]
+    paper = protocol.spec.get("paper_table2", {})
+    for dataset in _datasets(protocol):
+        role = next(g["role"] for g in protocol.spec["groups"] if dataset in g["datasets"])
+        lines += [
+            f"## `{dataset}` ({role})",
+            "",
+            f"| learner | seeds | return (mean) | paper Table 2 (return) | normalized mean [{level}] | normalized per seed |",
+            "|---|---|---|---|---|---|",
+        ]
+        for entry in _planned_entries(protocol, dataset):
+            runs = scores.runs.get((dataset, entry), {})
+            published = paper.get(dataset, {}).get(entry)
+            cells = [entry, str(len(runs)), "", "" if published is None else f"{published:.1f}", "", ""]
+            if runs:
+                cells[2] = f"{np.mean(list(scores.raw[(dataset, entry)].values())):.1f}"
+                cells[4] = str(stats.mean_estimate(np.array(list(runs.values())), **options))
+                cells[5] = ", ".join(f"{runs[s]:.1f}" for s in sorted(runs))
+            lines.append("| " + " | ".join(cells) + " |")
+        lines.append("")
+    scopes = [("decisive tasks", _datasets(protocol, rule["role"])), ("all tasks", _datasets(protocol))]
+    lines += ["## Across tasks", "", f"Interquartile mean of the runs' normalized scores [{level} stratified bootstrap].", ""]
+    lines += ["| learner | " + " | ".join(f"IQM, {name}" for name, _ in scopes) + " |", "|---|" + "---|" * len(scopes)]
+    for entry in scores.entries:
+        cells = [scores.tasks(entry, datasets) for _, datasets in scopes]
+        if all(c is None for c in cells):
+            continue
+        lines.append(f"| {entry} | " + " | ".join("" if c is None else str(stats.iqm_estimate(c, **options)) for c in cells) + " |")
+    lines += ["", f"## Probability of improvement P({rule['method']} > X)", ""]
+    lines += ["| X | " + " | ".join(name for name, _ in scopes) + " |", "|---|" + "---|" * len(scopes)]
+    for entry in scores.entries:
+        if entry == rule["method"]:
+            continue
+        cells = []
+        for _, datasets in scopes:
+            mine, theirs = scores.tasks(rule["method"], datasets), scores.tasks(entry, datasets)
+            cells.append("" if mine is None or theirs is None else str(stats.improvement_estimate(mine, theirs, **options)))
+        if any(cells):
+            lines.append(f"| {entry} | " + " | ".join(cells) + " |")
+    lines += ["", "## Figures", "", *[f"![{name}]({name})" for name in figures], ""]
+    lines += ["## Missing cells", ""]
+    lines += [f"- {cell.describe()} ({cell.role})" for cell in missing] or ["None: the protocol is complete."]
+    if extra:
+        lines += ["", "Store files that belong to no cell of the protocol in force (not used):", ""]
+        lines += [f"- `{path.name}` in `{path.parent.name}`" for path in extra]
+    lines += ["", "## Runs", "", "| run | CPU s | wall s | CPU model | commit | dataset sha256 |", "|---|---|---|---|---|---|"]
+    for cell in protocol.cells:
+        r = records.get(cell.key)
+        if r is not None:
+            commit = (r["git"].get("commit") or "?")[:10] + (" (changes)" if r["git"].get("dirty") else "")
+            lines.append(
+                f"| {cell.describe()} | {r['cpu_seconds']:.0f} | {r['wall_seconds']:.0f} | {r['cpu_model']} | {commit} | "
+                f"{(r['dataset']['sha256'] or '?')[:12]} |"
+            )
+    shas = {}
+    for r in records.values():
+        shas.setdefault(r["dataset"]["id"], set()).add(r["dataset"]["sha256"])
+    for dataset, found in shas.items():
+        if len(found) > 1:
+            lines += [
+                "",
+                f"**Warning:** the runs on `{dataset}` trained on {len(found)} different datasets (sha256 {sorted(map(str, found))}).",
+            ]
+    return "\n".join(lines) + "\n"
+
+
+def plot_profiles(path: Path, protocol: Protocol, scores: Scores) -> Path | None:
+    """Performance profiles (share of runs above each normalized score) per scope, with pointwise bootstrap bands."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    options = _bootstrap_options(protocol)
+    scopes = [("decisive tasks", _datasets(protocol, protocol.spec["decision"]["role"])), ("all tasks", _datasets(protocol))]
+    every = [v for runs in scores.runs.values() for v in runs.values()]
+    if not every:
+        return None
+    thresholds = np.linspace(min(min(every), 0.0), max(max(every), 100.0), 201)
+    fig, axes = plt.subplots(1, len(scopes), figsize=(6 * len(scopes), 4.5), squeeze=False)
+    for ax, (name, datasets) in zip(axes[0], scopes, strict=True):
+        for entry in scores.entries:
+            tasks = scores.tasks(entry, datasets)
+            if tasks is None:
+                continue
+            value, low, high = stats.profile_band(tasks, thresholds, **options)
+            style = ":" if "[" in entry else "--" if "(" in entry else "-"
+            (line,) = ax.plot(thresholds, value, style, label=entry)
+            ax.fill_between(thresholds, low, high, color=line.get_color(), alpha=0.12)
+        ax.set(
+            xlabel="normalized score tau", ylabel="share of runs with score > tau", ylim=(-0.02, 1.02), title=f"performance profile, {name}"
+        )
+    axes[0, -1].legend(loc="center left", bbox_to_anchor=(1.0, 0.5), fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def write_report(protocol: Protocol, store: Path, out: Path) -> Path:
+    """report.md, performance-profile.png and one curves PNG per dataset in `out`, made from the verified store alone."""
+    records, extra = read_store(protocol, store)
+    scores = collect_scores(protocol, records)
+    out.mkdir(parents=True, exist_ok=True)
+    figures = []
+    if plot_profiles(contained(out / "performance-profile.png", out, "the report folder"), protocol, scores):
+        figures.append("performance-profile.png")
+    for dataset in _datasets(protocol):
+        results = [run for entry in scores.entries for run in scores.curves.get((dataset, entry), [])]
+        if results:
+            name = f"curves-{slug(dataset)}.png"
+            plot_curves(contained(out / name, out, "the report folder"), results, scores.entries, title=dataset, metric="normalized")
+            figures.append(name)
+    path = contained(out / REPORT, out, "the report folder")
+    write_atomic(path, report_markdown(protocol, records, extra, figures))
+    return path

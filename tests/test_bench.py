@@ -1,0 +1,234 @@
+"""The pre-registered benchmark harness on a tiny protocol: order, resume, the store's checks, the statistics, the report."""
+
+import json
+
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+import learners
+import ma_offline_envs
+from learners.common.training import TrainConfig, train
+from learners.experiments import bench, stats
+from ma_offline_envs.cli import app
+
+DATASET = "test/hopper-3x1/tiny-v0"
+TINY = {
+    "name": "tiny",
+    "preset": "cpu",
+    "train": {"steps": 4, "batch_size": 8, "eval_every": 2, "eval_episodes": 1, "final_eval_from": 2, "final_eval_episodes": 1},
+    "learners": {
+        "CAST-BCQ": {
+            "learner": "cast-bcq",
+            "hyperparameters": {},
+            "requires": {"partners": "joint"},
+            "controls": ["vae_mode", "joint_greedy"],
+        },
+        "BC": {"learner": "bc", "hyperparameters": {}},
+        "BC again": {"learner": "bc", "hyperparameters": {}},
+    },
+    "groups": [
+        {"role": "decisive", "datasets": [DATASET], "seeds": 2, "learners": ["CAST-BCQ", "BC"]},
+        {"role": "arm", "datasets": [DATASET], "seeds": 1, "learners": ["BC again"]},
+    ],
+    "order": ["seed", "group", "dataset", "learner"],
+    "score": {"column": "return_mean", "last_evaluations": 2},
+    "statistics": {"confidence": 0.95, "bootstrap_resamples": 2000, "bootstrap_seed": 0},
+    "decision": {"role": "decisive", "method": "CAST-BCQ", "baselines": ["BC"], "lower_bound_above": 0.5},
+    "paper_table2": {DATASET: {"CAST-BCQ": 1234.5}},
+}
+ORDER = [("CAST-BCQ", 0), ("BC", 0), ("BC again", 0), ("CAST-BCQ", 1), ("BC", 1)]
+
+
+def write_tiny_dataset() -> None:
+    """Four random Hopper 3x1 episodes of at most 20 steps; evaluation runs in the same short episodes."""
+    scores = {"ref_min_score": 0.0, "ref_max_score": 100.0}
+    hopper = "ma_offline_envs/Hopper-3x1-v0"
+    short = {"max_cycles": 20}
+    ma_offline_envs.create_dataset(DATASET, hopper, "random", episodes=4, env_kwargs=short, reference_scores=scores, progress=False)
+
+
+def write_protocol(folder, spec=TINY, amended=None):
+    text = "# Tiny protocol\n\nWords.\n\n```json\n" + json.dumps(spec, indent=1) + "\n```\n"
+    if amended is not None:
+        text += "\n## Amendments\n\n### 2026-12-22: more seeds\n\n```json\n" + json.dumps(amended, indent=1) + "\n```\n"
+    path = folder / "PROTOCOL.md"
+    path.write_text(text)
+    return path
+
+
+def fake_record(protocol, cell, returns, controls=None):
+    """A store record as `run_cell` writes it, with chosen evaluated returns (one per evaluation)."""
+    steps = range(2, 2 * len(returns) + 1, 2)
+    nan = float("nan")
+    rows = [
+        {"step": s, "eval_episodes": 1, "return_mean": r, "return_std": 0.0, "success_rate": nan}
+        for s, r in zip(steps, returns, strict=True)
+    ]
+    for name, values in (controls or {}).items():
+        for row, value in zip(rows, values, strict=True):
+            row[f"{name}_return_mean"] = value
+    return {
+        "format": bench.STORE_FORMAT,
+        "protocol": {"name": protocol.name, "sha256": protocol.sha256},
+        "cell": cell.summary(),
+        "preset": protocol.spec["preset"],
+        "hyperparameters": cell.hyperparameters,
+        "learner_config": {},
+        "train": {**protocol.spec["train"], "seed": cell.seed, "eval_seed": 10_000, "controls": "final"},
+        "dataset": {"id": cell.dataset, "sha256": "ab" * 32, "ref_min_score": 0.0, "ref_max_score": 100.0},
+        "evaluations": rows,
+        "cpu_seconds": 10.0,
+        "wall_seconds": 11.0,
+        "timed_from_step": 0,
+        "cpu_model": "test CPU",
+        "versions": {},
+        "git": {"commit": None, "dirty": None},
+        "finished": "2026-12-21T00:00:00+00:00",
+    }
+
+
+def test_protocol_orders_cells_seed_major_and_the_last_json_block_is_in_force(tmp_path):
+    protocol = bench.read_protocol(write_protocol(tmp_path))
+    assert [(c.name, c.seed) for c in protocol.cells] == ORDER
+    assert [c.role for c in protocol.cells] == ["decisive", "decisive", "arm", "decisive", "decisive"]
+    amended = bench.read_protocol(write_protocol(tmp_path, amended={**TINY, "name": "tiny-amended"}))
+    assert amended.name == "tiny-amended" and amended.sha256 != protocol.sha256
+    bad = tmp_path / "bad"
+    bad.mkdir()
+    with pytest.raises(bench.ProtocolError, match="names learner 'Nobody'"):
+        bench.read_protocol(write_protocol(bad, {**TINY, "groups": [{**TINY["groups"][0], "learners": ["Nobody"]}]}))
+
+
+def test_dry_run_lists_the_cells_in_order_with_projections(tmp_path):
+    path = write_protocol(tmp_path, {**TINY, "projection": {"updates_per_cpu_second": {"bc": {"hopper-3x1": 4.0}}}})
+    result = CliRunner().invoke(app, ["bench", "run", str(path), "--dry-run"])
+    assert result.exit_code == 0, result.output
+    rows = [line.split() for line in result.output.splitlines() if line.strip()[:1].isdigit()]
+    assert [(" ".join(r[3:-4]), int(r[-4])) for r in rows] == ORDER
+    hours = {(" ".join(r[3:-4]), int(r[-4])): r[-3] for r in rows}
+    assert hours[("BC", 0)] == hours[("BC again", 0)] == "0.00" and hours[("CAST-BCQ", 0)] == "?"  # bc: 4 updates at 4/s
+    assert "cells without a rate: 2" in result.output
+
+
+def test_statistics_match_hand_computed_values():
+    assert stats.iqm(np.arange(1.0, 9.0)) == 4.5  # 8 runs: cut 2 at each end, mean of 3, 4, 5, 6
+    assert stats.iqm(np.array([1.0, 2.0, 9.0])) == 4.0  # 3 runs: nothing to cut
+    assert stats.pooled_iqm([np.array([1.0, 2.0, 3.0, 4.0]), np.array([5.0, 6.0, 7.0, 8.0])]) == 4.5
+    x, y = [np.array([1.0, 2.0, 3.0]), np.array([5.0, 6.0])], [np.array([0.0, 2.0, 4.0]), np.array([1.0, 2.0])]
+    # task 1: pairs won 1 + (1 + a tie) + 2 = 4.5 of 9 -> 0.5; task 2: 4 of 4 -> 1; mean 0.75
+    assert stats.probability_of_improvement(x, y) == 0.75
+    assert stats.probability_of_improvement(y, x) == 0.25
+
+    estimate = stats.improvement_estimate(x, y, resamples=2000, seed=3)
+    assert estimate == stats.improvement_estimate(x, y, resamples=2000, seed=3)  # a fixed seed gives the same interval
+    assert estimate.low <= estimate.value <= estimate.high and 0.0 <= estimate.low < estimate.high <= 1.0
+    assert stats.improvement_estimate([np.array([5.0, 6.0])], [np.array([1.0, 2.0])]) == stats.Estimate(1.0, 1.0, 1.0)
+    assert stats.mean_estimate(np.full(4, 7.0)) == stats.Estimate(7.0, 7.0, 7.0)
+
+    # stratified: each task's runs are resampled within that task, so two constant tasks give a constant pooled mean
+    pooled_mean = stats.bootstrap(lambda tasks: np.concatenate(tasks, axis=-1).mean(axis=-1), [np.zeros(3), np.full(3, 10.0)])
+    assert pooled_mean == stats.Estimate(5.0, 5.0, 5.0)
+
+    # the percentile interval of a mean of 400 evenly spread values: about mean +- 1.96 standard errors
+    values = np.linspace(0.0, 1.0, 400)
+    mean = stats.mean_estimate(values, resamples=4000, seed=0)
+    half = 1.96 * values.std() / np.sqrt(len(values))
+    assert (
+        mean.value == pytest.approx(0.5)
+        and mean.low == pytest.approx(0.5 - half, abs=0.005)
+        and mean.high == pytest.approx(0.5 + half, abs=0.005)
+    )
+
+    value, low, high = stats.profile_band([np.array([10.0, 20.0]), np.array([30.0])], np.array([0.0, 15.0, 25.0, 40.0]), resamples=500)
+    assert value.tolist() == [1.0, 0.75, 0.5, 0.0] and (low <= value).all() and (value <= high).all()
+
+
+def test_a_tampered_or_misplaced_store_file_is_refused(tmp_path):
+    protocol = bench.read_protocol(write_protocol(tmp_path))
+    store = tmp_path / "store"
+    first = protocol.cells[0]
+    path = bench.write_record(store, first, fake_record(protocol, first, [10.0, 20.0]))
+    assert path == store / "test-hopper-3x1-tiny-v0" / "cast-bcq-seed0.json"
+    records, _ = bench.read_store(protocol, store)
+    assert list(records) == [first.key] and records[first.key]["evaluations"][0]["success_rate"] is None  # NaN stored as null
+
+    record = json.loads(path.read_text())
+    record["evaluations"][1]["return_mean"] = 99.0
+    path.write_text(json.dumps(record))
+    with pytest.raises(bench.StoreError, match="does not match its sha256"):
+        bench.read_store(protocol, store)
+    result = CliRunner().invoke(app, ["bench", "report", str(protocol.path)])
+    assert result.exit_code == 1 and "error:" in result.output and "sha256" in result.output
+
+    path.unlink()
+    other = protocol.cells[1]  # BC seed 0's record, filed under CAST-BCQ seed 0's name
+    moved = bench.write_record(store, other, fake_record(protocol, other, [1.0, 2.0]))
+    moved.rename(path)
+    with pytest.raises(bench.StoreError, match="not the protocol's run of CAST-BCQ"):
+        bench.read_store(protocol, store)
+
+
+def test_report_lists_missing_cells_and_applies_the_decision_rule(tmp_path):
+    protocol = bench.read_protocol(write_protocol(tmp_path))
+    store = tmp_path / "store"
+    returns = {("CAST-BCQ", 0): [40.0, 60.0], ("BC", 0): [10.0, 20.0], ("CAST-BCQ", 1): [70.0, 70.0]}
+    for cell in protocol.cells:
+        if (cell.name, cell.seed) in returns:
+            controls = {"vae_mode": [5.0, 5.0]} if cell.name == "CAST-BCQ" else None
+            bench.write_record(store, cell, fake_record(protocol, cell, returns[cell.name, cell.seed], controls))
+    text = bench.write_report(protocol, store, tmp_path).read_text()
+    assert "INTERIM: 3 of 5 cells in the store" in text
+    assert "- BC again on test/hopper-3x1/tiny-v0 seed 0 (arm)" in text and "- BC on test/hopper-3x1/tiny-v0 seed 1 (decisive)" in text
+    # CAST-BCQ's runs score 50 and 70, BC's one run 15: every pair won, so even the interval's lower bound is 1
+    assert "INTERIM (1 decisive cells missing): on the runs so far, the paper's claim **holds**" in text
+    assert "- P(CAST-BCQ > BC) = 1.00 [1.00, 1.00]: lower bound above 0.5" in text
+    # scores: CAST-BCQ 50 and 70 (mean 60), its VAE-mode control 5, BC 15; the paper's number beside ours
+    assert "| CAST-BCQ | 2 | 60.0 | 1234.5 | 60.00 [50.00, 70.00] | 50.0, 70.0 |" in text
+    assert "| CAST-BCQ [vae_mode] | 2 | 5.0 |  | 5.00 [5.00, 5.00] | 5.0, 5.0 |" in text
+    assert "| BC | 1 | 15.0 |  | 15.00 [15.00, 15.00] | 15.0 |" in text
+    assert "| CAST-BCQ [joint_greedy] | 0 |  |  |  |  |" in text  # planned, but no run recorded that control
+    assert (tmp_path / "performance-profile.png").read_bytes()[:4] == b"\x89PNG"
+    assert (tmp_path / "curves-test-hopper-3x1-tiny-v0.png").read_bytes()[:4] == b"\x89PNG"
+
+    later = {("BC", 1): [80.0, 80.0], ("BC again", 0): [0.0, 0.0]}
+    for cell in protocol.cells:
+        if (cell.name, cell.seed) in later:
+            bench.write_record(store, cell, fake_record(protocol, cell, later[cell.name, cell.seed]))
+    records, extra = bench.read_store(protocol, store)
+    text = bench.report_markdown(protocol, records, extra, figures=[])
+    assert "INTERIM" not in text and "None: the protocol is complete." in text
+    # BC now scores 15 and 80: CAST-BCQ (50, 70) wins half the pairs, so the lower bound is below 0.5
+    assert "- P(CAST-BCQ > BC) = 0.50 [" in text and "the paper's claim **does not hold at this budget**" in text
+
+
+def test_run_stores_each_run_skips_finished_cells_and_resumes_a_killed_one(tmp_path):
+    write_tiny_dataset()
+    protocol = bench.read_protocol(write_protocol(tmp_path))
+    store, scratch = tmp_path / "store", tmp_path / "runs"
+
+    # the arm's run was killed at step 2: its scratch folder holds a checkpoint there
+    arm = protocol.cells[2]
+    dataset = ma_offline_envs.load_dataset(DATASET, progress=False)
+    learner = learners.make("bc", learners.LearnerSpec.from_dataset(dataset), seed=0, preset="cpu")
+    partial = TrainConfig(**{**protocol.spec["train"], "steps": 2}, seed=0)
+    run_config = {"label": arm.name, "preset": "cpu", "hyperparameters": {}}
+    train(learner, dataset, partial, learner_name="bc", out_dir=bench.run_folder(scratch, arm), run_config=run_config)
+
+    done = list(bench.run_benchmark(protocol, store, scratch, workers=2, max_runs=2, progress=False))
+    assert sorted((cell.name, cell.seed, error) for cell, _, error in done) == [("BC", 0, None), ("CAST-BCQ", 0, None)]
+    records, _ = bench.read_store(protocol, store)
+    cast = records[protocol.cells[0].key]
+    assert cast["learner_config"]["partners"] == "joint" and cast["learner_config"]["critic_hidden"] == [256, 256]
+    assert [row["step"] for row in cast["evaluations"]] == [2, 4] and "vae_mode_return_mean" in cast["evaluations"][-1]
+    assert cast["train"]["batch_size"] == 8 and cast["dataset"]["id"] == DATASET and len(cast["dataset"]["sha256"]) == 64
+    assert cast["cpu_seconds"] > 0 and cast["wall_seconds"] > 0 and cast["cpu_model"] and cast["versions"]["torch"]
+
+    # the next run skips the stored cells and resumes the killed one from its checkpoint
+    stamps = {key: (store / f"{key}.json").stat().st_mtime_ns for key in records}
+    (again,) = bench.run_benchmark(protocol, store, scratch, max_runs=1, progress=False)
+    assert again[0] == arm and again[2] is None
+    resumed = bench.read_record(again[1])
+    assert resumed["timed_from_step"] == 2 and [row["step"] for row in resumed["evaluations"]] == [2, 4]
+    assert {key: (store / f"{key}.json").stat().st_mtime_ns for key in records} == stamps
+    assert [c.key for c in bench.pending_cells(protocol, store)] == [protocol.cells[3].key, protocol.cells[4].key]
