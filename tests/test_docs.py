@@ -99,16 +99,20 @@ def test_include_comments_expand_and_headings_move_below_the_page():
 
 
 def test_cli_reference_lists_every_command_with_its_options():
-    import click
     import typer
 
     from ma_offline_envs.cli import app
 
     group = typer.main.get_command(app)
-    context = click.Context(group, info_name="ma-offline")
+    context = group.context_class(group, info_name="ma-offline")
     reference = load_hook().cli_reference()
     for name in group.list_commands(context):
-        assert f"## `ma-offline {name}`" in reference
+        command = group.get_command(context, name)
+        if hasattr(command, "list_commands"):  # a group: one section per subcommand
+            inner = command.context_class(command, info_name=name, parent=context)
+            assert all(f"## `ma-offline {name} {sub}`" in reference for sub in command.list_commands(inner))
+        else:
+            assert f"## `ma-offline {name}`" in reference
     assert "`--steps" in reference and "`--episodes" in reference and "`--help`" not in reference
 
 

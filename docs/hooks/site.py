@@ -69,32 +69,44 @@ def demote(markdown: str, levels: int) -> str:
 
 
 def cli_reference() -> str:
-    """One section per ``ma-offline`` command: what it does, its usage line and a table of its arguments and options."""
-    import click
+    """One section per ``ma-offline`` command (and per subcommand of a command group such as ``bench``): what it does,
+    its usage line and a table of its arguments and options."""
     import typer
 
     from ma_offline_envs.cli import app
 
+    def sections(group, parent) -> list[str]:  # click objects (Typer vendors its own click)
+        found = []
+        for name in group.list_commands(parent):
+            command = group.get_command(parent, name)
+            if command is None or command.hidden:
+                continue
+            context = command.context_class(command, info_name=name, parent=parent)
+            if hasattr(command, "list_commands"):  # a command group: its subcommands
+                found += sections(command, context)
+                continue
+            usage = " ".join([context.command_path, *command.collect_usage_pieces(context)])
+            params = [param for param in command.get_params(context) if param.name != "help"]
+            rows = [record for param in params if (record := param.get_help_record(context))]
+            table = ["| argument or option | meaning |", "|---|---|"]
+            table += [f"| `{cell(names)}` | {prose(cell(meaning))} |" for names, meaning in rows]
+            title = f"## `{context.command_path}`"
+            found.append("\n\n".join([title, cell_text(command.help or ""), f"```\n{usage}\n```", "\n".join(table)]))
+        return found
+
     group = typer.main.get_command(app)
-    root = click.Context(group, info_name="ma-offline")
-    sections = []
-    for name in group.list_commands(root):
-        command = group.get_command(root, name)
-        if command is None or command.hidden:
-            continue
-        context = click.Context(command, info_name=name, parent=root)
-        usage = " ".join([context.command_path, *command.collect_usage_pieces(context)])
-        params = [param for param in command.get_params(context) if param.name != "help"]
-        rows = [record for param in params if (record := param.get_help_record(context))]
-        table = ["| argument or option | meaning |", "|---|---|"]
-        table += [f"| `{cell(names)}` | {cell(meaning).replace('<', '&lt;')} |" for names, meaning in rows]
-        sections.append("\n\n".join([f"## `ma-offline {name}`", cell_text(command.help or ""), f"```\n{usage}\n```", "\n".join(table)]))
-    return "\n\n".join(sections)
+    return "\n\n".join(sections(group, group.context_class(group, info_name="ma-offline")))
 
 
 def cell_text(text: str) -> str:
-    """A command's help as Markdown: click's no-rewrap marker dropped, angle brackets kept as text."""
-    return inspect.cleandoc(text).replace("\b\n", "").replace("<", "&lt;")
+    """A command's help as Markdown: click's no-rewrap marker dropped."""
+    return prose(inspect.cleandoc(text).replace("\b\n", ""))
+
+
+def prose(text: str) -> str:
+    """Help text as Markdown that reads as the terminal shows it: angle brackets and asterisks kept as text."""
+    pieces = re.split(r"(`[^`]*`)", text)  # code spans stay as they are
+    return "".join(p if p.startswith("`") else p.replace("<", "&lt;").replace("*", "\\*") for p in pieces)
 
 
 def cell(text: str) -> str:
@@ -106,14 +118,15 @@ def expand(markdown: str) -> str:
 
     def include(match: re.Match) -> str:
         kind, argument = match.group(1), match.group(2)
-        above = [len(h) for h in HEADING.findall(FENCE.sub("", markdown[: match.start()]))]
+        headings = HEADING.findall(FENCE.sub("", markdown[: match.start()]))
+        level = len(headings[-1]) if headings else 0  # the included text goes below the last heading before it
         if kind == "cards":
             text = "\n\n".join(path.read_text().strip() for path in card_files(argument))
         elif kind == "docstring":
             text = module_docstring(argument)
         else:
-            return demote(cli_reference(), max(above, default=1) - 1)
-        return demote(text, max(above, default=0))
+            return demote(cli_reference(), max(level - 1, 0))  # its sections are h2
+        return demote(text, level)
 
     return DIRECTIVE.sub(include, markdown)
 
@@ -144,7 +157,7 @@ def mounted_uri(path: Path) -> str:
     return f"{MOUNT}/{path.relative_to(REPO).as_posix()}"
 
 
-def on_files(files, config):  # noqa: ANN001, ANN201 - MkDocs' hook signature
+def on_files(files, config):
     """Serve every repository file that a page links to (and what linked Markdown files link to) under repo/."""
     from mkdocs.structure.files import File
 
@@ -162,7 +175,7 @@ def on_files(files, config):  # noqa: ANN001, ANN201 - MkDocs' hook signature
     return files
 
 
-def on_page_markdown(markdown, page, config, files):  # noqa: ANN001, ANN201 - MkDocs' hook signature
+def on_page_markdown(markdown, page, config, files):
     """Expand the include comments, and point links to repository files at their copies under repo/."""
     source = Path(page.file.abs_src_path)
     if not source.is_relative_to(DOCS):
