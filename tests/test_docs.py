@@ -106,6 +106,7 @@ def test_cli_reference_lists_every_command_with_its_options():
     group = typer.main.get_command(app)
     context = group.context_class(group, info_name="ma-offline")
     reference = load_hook().cli_reference()
+    assert "## `ma-offline`" in reference and "`--trust-module" in reference  # the options before any command
     for name in group.list_commands(context):
         command = group.get_command(context, name)
         if hasattr(command, "list_commands"):  # a group: one section per subcommand

@@ -69,29 +69,28 @@ def demote(markdown: str, levels: int) -> str:
 
 
 def cli_reference() -> str:
-    """One section per ``ma-offline`` command (and per subcommand of a command group such as ``bench``): what it does,
-    its usage line and a table of its arguments and options."""
+    """One section per ``ma-offline`` command, command group (``ma-offline`` itself, ``bench``) and subcommand: what it
+    does, its usage line and a table of its arguments and options."""
     import typer
 
     from ma_offline_envs.cli import app
 
-    def sections(group, parent) -> list[str]:  # click objects (Typer vendors its own click)
-        found = []
-        for name in group.list_commands(parent):
-            command = group.get_command(parent, name)
-            if command is None or command.hidden:
-                continue
-            context = command.context_class(command, info_name=name, parent=parent)
-            if hasattr(command, "list_commands"):  # a command group: its subcommands
-                found += sections(command, context)
-                continue
-            usage = " ".join([context.command_path, *command.collect_usage_pieces(context)])
-            params = [param for param in command.get_params(context) if param.name != "help"]
-            rows = [record for param in params if (record := param.get_help_record(context))]
+    def section(command, context) -> str:  # click objects (Typer vendors its own click)
+        usage = " ".join([context.command_path, *command.collect_usage_pieces(context)])
+        params = [param for param in command.get_params(context) if param.name != "help"]
+        rows = [record for param in params if (record := param.get_help_record(context))]
+        parts = [f"## `{context.command_path}`", cell_text(command.help or ""), f"```\n{usage}\n```"]
+        if rows:
             table = ["| argument or option | meaning |", "|---|---|"]
-            table += [f"| `{cell(names)}` | {prose(cell(meaning))} |" for names, meaning in rows]
-            title = f"## `{context.command_path}`"
-            found.append("\n\n".join([title, cell_text(command.help or ""), f"```\n{usage}\n```", "\n".join(table)]))
+            parts.append("\n".join(table + [f"| `{cell(names)}` | {prose(cell(meaning))} |" for names, meaning in rows]))
+        return "\n\n".join(parts)
+
+    def sections(command, context) -> list[str]:
+        found = [section(command, context)]
+        for name in command.list_commands(context) if hasattr(command, "list_commands") else ():  # a group: its commands
+            sub = command.get_command(context, name)
+            if sub is not None and not sub.hidden:
+                found += sections(sub, sub.context_class(sub, info_name=name, parent=context))
         return found
 
     group = typer.main.get_command(app)
