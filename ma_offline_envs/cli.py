@@ -220,6 +220,65 @@ def render(
     console.print(f"episode {index} (return {chosen.episode_return:.1f}, {len(chosen)} steps) -> {path} ({frames} frames)")
 
 
+@app.command("import-vault")
+def import_vault_command(
+    path: Annotated[Path, typer.Argument(help="An OG-MARL vault folder, <source>/<env>/<scenario>.vlt, with one folder per uid.")],
+    uid: Annotated[str, typer.Option(help="The dataset inside the vault, e.g. Good, Medium, Poor or Replay.")],
+    env: Annotated[str, typer.Option(help="Our environment the data is of, e.g. ma_offline_envs/HalfCheetah-2x3-v0.")],
+    dataset_id: Annotated[str, typer.Option("--id", help="The new dataset's ID, namespace/name-vN.")],
+    env_kwarg: Annotated[
+        Optional[list[str]],  # noqa: UP045
+        typer.Option(help="Environment argument as KEY=VALUE (VALUE read as JSON if it parses); repeat."),
+    ] = None,
+    team_reward: Annotated[
+        Optional[str],  # noqa: UP045
+        typer.Option(help="Where the agents' rewards differ: 'sum' or 'mean' of them is the team reward."),
+    ] = None,
+    root: RootOption = None,
+    force: Annotated[bool, typer.Option(help="Replace a dataset of that ID.")] = False,
+) -> None:
+    """Import a dataset of an OG-MARL Flashbax vault (extra 'vault'), checked against our environment's spaces."""
+    from learners.cli import parse_env_kwargs  # the same KEY=VALUE rule as `ma-offline create`
+    from ma_offline_envs.data.vault import import_vault
+
+    kwargs = parse_env_kwargs(env_kwarg or [])
+    from ma_offline_envs.data.storage import read_metadata
+
+    import_vault(path, uid, env, kwargs, dataset_id=dataset_id, team_reward=team_reward, root=root, overwrite=force)
+    metadata = read_metadata(dataset_id, root)
+    vault = metadata["ma_offline_envs"]["recipe"]["params"]["vault"]
+    console.print(
+        f"[green]imported[/] {dataset_id}: {vault['episodes']} episodes, {metadata['total_steps']} transitions "
+        f"({vault['trailing_steps_dropped']} steps of a cut-off last episode dropped; team reward: {vault['team_reward']})"
+    )
+
+
+@app.command("export-vault")
+def export_vault_command(
+    dataset_id: Annotated[str, typer.Argument(help="Dataset ID, e.g. cliffnav/random-v0.")],
+    out_dir: Annotated[Path, typer.Argument(help="The vaults folder (OG-MARL's rel_dir); the vault goes in <source>/<env>/<scenario>.vlt")],
+    source: Annotated[str, typer.Option(help="The vault's source folder.")] = "ma_offline_envs",
+    env_name: Annotated[
+        Optional[str],  # noqa: UP045
+        typer.Option("--env-name", help="Environment folder (default: gymnasium_mamujoco for OG-MARL's MaMuJoCo scenarios, else our env)."),
+    ] = None,
+    scenario: Annotated[Optional[str], typer.Option(help="Scenario name (default: OG-MARL's, e.g. 2halfcheetah, else our env).")] = None,  # noqa: UP045
+    uid: Annotated[Optional[str], typer.Option(help="The dataset's uid in the vault (default: the ID's name).")] = None,  # noqa: UP045
+    exact: Annotated[bool, typer.Option(help="Keep the dataset's dtypes (float64) instead of OG-MARL's float32.")] = False,
+    root: RootOption = None,
+    force: Annotated[bool, typer.Option(help="Replace a vault uid of that name.")] = False,
+) -> None:
+    """Export a dataset as an OG-MARL Flashbax vault (extra 'vault'), padded and in float32 as OG-MARL's MaMuJoCo wrapper stores it."""
+    from ma_offline_envs.data.vault import export_vault
+
+    names = {"source": source, "env_name": env_name, "scenario": scenario, "uid": uid}
+    folder = export_vault(dataset_id, out_dir, **names, exact=exact, root=root, overwrite=force)
+    console.print(
+        f"[green]wrote[/] {folder}; OG-MARL reads it with Vault(vault_name={str(folder.parent.relative_to(out_dir))!r}, "
+        f"vault_uid={folder.name!r}, rel_dir={str(out_dir)!r})"
+    )
+
+
 COMMANDS_GROUP = "ma_offline_envs.commands"
 
 
