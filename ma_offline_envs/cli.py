@@ -48,6 +48,22 @@ def fail(message: str, code: int = 1) -> None:
     raise typer.Exit(code)
 
 
+@app.callback()
+def trust(
+    trust_module: Annotated[
+        Optional[list[str]],  # noqa: UP045
+        typer.Option(
+            "--trust-module",
+            help="Let datasets name environments ('module:callable') of this module; repeat (also $MA_OFFLINE_TRUSTED_MODULES).",
+        ),
+    ] = None,
+) -> None:
+    """Offline multi-agent RL environments and datasets."""
+    from ma_offline_envs.envs import trust_modules
+
+    trust_modules(*(trust_module or []))
+
+
 @app.command("list")
 def list_command(
     root: RootOption = None,

@@ -226,11 +226,18 @@ def check_input_files(dataset_id: str, recipe: Recipe, metadata: dict) -> None:
     policies); a copy built from other policies (an older release, an edited
     file) would otherwise load silently under the same ID.
     """
-    recorded = metadata.get(storage.METADATA_KEY, {}).get("recipe", {}).get("input_files", {})
+    made = metadata.get(storage.METADATA_KEY, {}).get("recipe", {})
+    rebuild = f"rebuild it with `ma-offline build {dataset_id} --force`"
+    params = made.get("params") if isinstance(made, dict) else None
+    if not isinstance(made, dict) or made.get("id") != recipe.dataset_id or (isinstance(params, dict) and "created_by" in params):
+        raise StaleDatasetError(
+            f"{dataset_id} has the ID of a dataset of the recipe {recipe.dataset_id} but was not built by it "
+            f"(recorded by `ma-offline create`, or edited); {rebuild}"
+        )
+    recorded = made.get("input_files", {})
     current = recipe.input_files()
     if recorded == current:
         return
-    rebuild = f"rebuild it with `ma-offline build {dataset_id} --force`"
     differing = sorted(path for path in set(recorded) | set(current) if recorded.get(path) != current.get(path))
     details = "; ".join(
         f"{path}: built from {_short(recorded.get(path, 'no record'))}, shipped {_short(current.get(path, 'none'))}" for path in differing
@@ -256,13 +263,10 @@ def _half_present(dataset_id: str, root: PathLike | None) -> DatasetCorruptedErr
 def delete_dataset(dataset_id: str, root: PathLike | None = None) -> None:
     """Remove a local dataset (it is rebuilt on the next load of a known ID).
 
-    Only a real folder that resolves (symlinks followed) to a place inside the
-    datasets root is removed.
+    Only a real folder inside the datasets root, with no symbolic link on the
+    way to it, is removed (`storage.inside_root`).
     """
     path = storage.dataset_dir(dataset_id, root)
     if not (path / "data").is_dir():
         raise unknown(dataset_id, root)
-    resolved = storage.inside_root(path, storage.datasets_root(root))
-    if path.is_symlink():
-        raise DatasetError(f"{path} is a symbolic link (to {resolved}); remove the link yourself if that is what you want")
-    shutil.rmtree(resolved)
+    shutil.rmtree(storage.inside_root(path, storage.datasets_root(root)))

@@ -74,6 +74,7 @@ def create_dataset(
     storage.validate_dataset_id(dataset_id)
     if episodes < 1:
         raise ValueError(f"episodes must be positive, got {episodes}")
+    _refuse_recipe_id(dataset_id)
     if storage.dataset_dir(dataset_id, root).exists() and not overwrite:
         raise DatasetError(f"{dataset_id} exists already at {storage.dataset_dir(dataset_id, root)}; pass overwrite=True to replace it")
     storage.ensure_writable(root)  # before the recording, which may take long
@@ -122,10 +123,24 @@ def create_dataset(
     return storage.read_dataset(dataset_id, root)
 
 
+def _refuse_recipe_id(dataset_id: str) -> None:
+    """A recipe's ID (or a seed variant of one) is the recipe's: `load_dataset` and `--dataset-seed` would take this data for it."""
+    from ma_offline_envs.data.recipes import resolve
+
+    owner = resolve(dataset_id)
+    if owner is not None:
+        raise DatasetError(
+            f"{dataset_id} is the ID of a dataset that the recipe {owner[0].dataset_id} builds (`ma-offline build`); "
+            "give a dataset of your own another ID, e.g. in a namespace of your own such as mine/"
+        )
+
+
 def _environment(env: str | ParallelEnv, kwargs: dict[str, Any]) -> tuple[ParallelEnv, str | None]:
-    from ma_offline_envs.envs import make_parallel_env
+    from ma_offline_envs.envs import make_parallel_env, trust_modules
 
     if isinstance(env, str):
+        if ":" in env:  # an entry point the caller names is one the caller trusts (a dataset that names it is not proof)
+            trust_modules(env.partition(":")[0])
         return make_parallel_env(env, **kwargs), env
     if kwargs:
         raise ValueError("env_kwargs are for an environment given by ID; this environment object is already made")

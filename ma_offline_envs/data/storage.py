@@ -15,8 +15,10 @@ build (or ``ma-offline doctor``) removes staging folders whose lock is free,
 i.e. those of builds that were killed.
 
 Safety: a dataset ID is checked against the ID grammar before any path is made
-from it, and every folder this module writes or deletes is resolved (symlinks
-followed) and proven to lie inside the datasets root. The sha256 manifest
+from it, and every folder or file this module writes, renames or deletes (the
+dataset's, the staging and lock folders') is proven to lie inside the datasets
+root with no symbolic link on the way (`files.contained`): a link is refused,
+never followed. The sha256 manifest
 covers the data file and the metadata that changes results (spaces, episode
 counts, reference scores, default actions, behavior labels, the evaluation
 environment).
@@ -53,7 +55,8 @@ from ma_offline_envs.data.errors import (
     DatasetWriteError,
     InvalidDatasetIdError,
 )
-from ma_offline_envs.data.locks import try_lock
+from ma_offline_envs.data.files import UnsafePathError, contained
+from ma_offline_envs.data.locks import hold_lock, try_lock
 
 ACTION_MASK_KEY = "action_mask"  # the key of the masks in each step's infos, as in PettingZoo's infos[agent]
 FORMAT_VERSION = 2  # bump when the on-disk layout or our metadata changes incompatibly (2: metadata in the manifest)
@@ -108,17 +111,17 @@ def validate_dataset_id(dataset_id: str) -> str:
 
 
 def inside_root(path: Path, root: Path) -> Path:
-    """`path` resolved (symlinks followed), after proving it lies strictly inside `root` (resolved too)."""
-    resolved, base = path.resolve(), root.resolve()
-    if resolved == base or base not in resolved.parents:
-        raise DatasetError(f"refusing to touch {path}: it resolves to {resolved}, outside the datasets root {base}")
-    return resolved
+    """`path` under the real `root`, after proving it lies strictly inside it with no symbolic link on the way (`contained`)."""
+    try:
+        return contained(path, root, "the datasets root")
+    except UnsafePathError as err:
+        raise DatasetError(str(err)) from None
 
 
 def build_lock(dataset_id: str, root: str | os.PathLike | None = None) -> Path:
-    """The lock file that lets one process at a time build `dataset_id` under `root` (in a hidden folder Minari skips)."""
+    """The lock file that lets one process at a time build (or create) `dataset_id` under `root` (in a hidden folder Minari skips)."""
     name = hashlib.sha256(validate_dataset_id(dataset_id).encode()).hexdigest()[:16]
-    return datasets_root(root) / LOCKS_DIR / f"{name}.lock"
+    return inside_root(datasets_root(root) / LOCKS_DIR / f"{name}.lock", datasets_root(root))
 
 
 def dataset_dir(dataset_id: str, root: str | os.PathLike | None = None) -> Path:
@@ -200,20 +203,20 @@ def stale_staging(root: str | os.PathLike | None = None, *, remove: bool = True)
 
     A running build holds the lock of its folder, so it is never touched.
     """
-    staging_root = datasets_root(root) / STAGING_DIR
+    staging_root = inside_root(datasets_root(root) / STAGING_DIR, datasets_root(root))  # a link there is refused, not followed
     if not staging_root.is_dir():
         return []
     found = []
     for entry in sorted(staging_root.iterdir()):
         if not entry.is_dir() or entry.is_symlink():
             continue
-        lock = staging_root / f"{entry.name}.lock"
+        lock = inside_root(staging_root / f"{entry.name}.lock", staging_root)
         with try_lock(lock) as free:
             if not free:
                 continue
             found.append(entry)
             if remove:
-                shutil.rmtree(inside_root(entry, staging_root.parent), ignore_errors=True)
+                shutil.rmtree(inside_root(entry, staging_root), ignore_errors=True)
                 lock.unlink(missing_ok=True)
     if remove:
         with contextlib.suppress(OSError):
@@ -252,75 +255,79 @@ def write_dataset(
     from ma_offline_envs import __version__
 
     root = ensure_writable(root)
-    final = dataset_dir(dataset_id, root)
-    inside_root(final, root)
-    if final.exists() and not overwrite:
-        raise DatasetError(f"{dataset_id} already exists at {final}; pass overwrite=True (CLI: --force) to rebuild it")
-    agents = list(episodes[0].observations)
-    with_masks = [ep.action_masks is not None for ep in episodes]
-    if any(with_masks) and not all(with_masks):
-        raise ValueError(f"{sum(with_masks)} of {len(episodes)} episodes have action masks; a dataset has them in every episode or none")
-    minari_fields = {
-        "env": env_id,
-        "eval_env": env_id,
-        "observation_space": observation_space,  # needed where there is no Gymnasium view (env_id None)
-        "action_space": action_space,
-        "algorithm_name": algorithm_name,
-        "author": "ma_offline_envs",
-        "author_email": "ma_offline_envs@users.noreply.invalid",
-        # `minari show` prints this next to a "minari download" line that cannot work for a dataset built here.
-        "code_permalink": f"built locally by ma_offline_envs, not downloadable: rebuild with `ma-offline build {dataset_id} --force`",
-        "ref_min_score": ref_min_score,
-        "ref_max_score": ref_max_score,
-        "description": description,
-        "data_format": "hdf5",
-        "requirements": [f"ma_offline_envs=={__version__}"],
-    }
-    ours = {
-        "format_version": FORMAT_VERSION,
-        "package_version": __version__,
-        "agents": agents,
-        "pettingzoo_env_id": pettingzoo_env_id,
-        "env_kwargs": env_kwargs or {},
-        "state_key": "state",
-        "state_space": serialize_space(state_space),
-        "default_actions": default_actions,
-        "recipe": recipe,
-        "episode_behavior": {a: [ep.behavior[a] for ep in episodes] for a in agents},
-        **({"episode_success": [bool(ep.success) for ep in episodes]} if episodes[0].success is not None else {}),
-        **({"action_mask_key": ACTION_MASK_KEY} if all(with_masks) else {}),
-        "reference_scores": {
-            **({} if ref_min_score is None else {"ref_min_score": ref_min_score, "ref_max_score": ref_max_score}),
-            **(reference_scores or {}),
-        },
-    }
-    staging_root = root / STAGING_DIR
-    try:
-        stale_staging(root)
-        staging_root.mkdir(exist_ok=True)  # after the cleaning, which removes it when it is empty
-        token = uuid.uuid4().hex
-        lock = staging_root / f"{token}.lock"
-        with try_lock(lock):  # a fresh name: always ours
-            staging = staging_root / token
-            try:
-                _stage(dataset_id, episodes, staging, minari_fields, ours)
-                namespace = minari.storage.local.parse_dataset_id(dataset_id)[0]
-                with _minari_root(root):
-                    if namespace is not None and namespace not in list_local_namespaces():
-                        create_namespace(namespace)
-                final.parent.mkdir(parents=True, exist_ok=True)
-                if final.exists():
-                    os.replace(inside_root(final, root), staging / "retired")
-                os.replace(staging / dataset_id, final)
-            finally:
-                shutil.rmtree(staging, ignore_errors=True)
-                lock.unlink(missing_ok=True)
-    except OSError as err:
-        raise DatasetWriteError(f"cannot write {dataset_id} under {root}: {err}") from err
-    finally:
-        with contextlib.suppress(OSError):
-            staging_root.rmdir()
-    return final
+    with hold_lock(build_lock(dataset_id, root)):  # one writer of an ID at a time: `build` and `create` alike
+        final = inside_root(dataset_dir(dataset_id, root), root)  # before anything is written: no link on the way to it
+        if final.exists() and not overwrite:
+            raise DatasetError(f"{dataset_id} already exists at {final}; pass overwrite=True (CLI: --force) to rebuild it")
+        agents = list(episodes[0].observations)
+        with_masks = [ep.action_masks is not None for ep in episodes]
+        if any(with_masks) and not all(with_masks):
+            raise ValueError(
+                f"{sum(with_masks)} of {len(episodes)} episodes have action masks; a dataset has them in every episode or none"
+            )
+        minari_fields = {
+            "env": env_id,
+            "eval_env": env_id,
+            "observation_space": observation_space,  # needed where there is no Gymnasium view (env_id None)
+            "action_space": action_space,
+            "algorithm_name": algorithm_name,
+            "author": "ma_offline_envs",
+            "author_email": "ma_offline_envs@users.noreply.invalid",
+            # `minari show` prints this next to a "minari download" line that cannot work for a dataset built here.
+            "code_permalink": f"built locally by ma_offline_envs, not downloadable: rebuild with `ma-offline build {dataset_id} --force`",
+            "ref_min_score": ref_min_score,
+            "ref_max_score": ref_max_score,
+            "description": description,
+            "data_format": "hdf5",
+            "requirements": [f"ma_offline_envs=={__version__}"],
+        }
+        ours = {
+            "format_version": FORMAT_VERSION,
+            "package_version": __version__,
+            "agents": agents,
+            "pettingzoo_env_id": pettingzoo_env_id,
+            "env_kwargs": env_kwargs or {},
+            "state_key": "state",
+            "state_space": serialize_space(state_space),
+            "default_actions": default_actions,
+            "recipe": recipe,
+            "episode_behavior": {a: [ep.behavior[a] for ep in episodes] for a in agents},
+            **({"episode_success": [bool(ep.success) for ep in episodes]} if episodes[0].success is not None else {}),
+            **({"action_mask_key": ACTION_MASK_KEY} if all(with_masks) else {}),
+            "reference_scores": {
+                **({} if ref_min_score is None else {"ref_min_score": ref_min_score, "ref_max_score": ref_max_score}),
+                **(reference_scores or {}),
+            },
+        }
+        staging_root = inside_root(root / STAGING_DIR, root)
+        try:
+            stale_staging(root)
+            staging_root.mkdir(exist_ok=True)  # after the cleaning, which removes it when it is empty
+            inside_root(staging_root, root)  # a link planted between the cleaning and the mkdir
+            token = uuid.uuid4().hex
+            lock = staging_root / f"{token}.lock"
+            with try_lock(lock):  # a fresh name: always ours
+                staging = staging_root / token
+                try:
+                    _stage(dataset_id, episodes, staging, minari_fields, ours)
+                    namespace = minari.storage.local.parse_dataset_id(dataset_id)[0]
+                    with _minari_root(root):
+                        if namespace is not None and namespace not in list_local_namespaces():
+                            create_namespace(namespace)
+                    final.parent.mkdir(parents=True, exist_ok=True)
+                    final = inside_root(final, root)  # proven again right before the rename: a link there is never followed
+                    if final.exists():
+                        os.replace(final, staging / "retired")
+                    os.replace(staging / dataset_id, final)
+                finally:
+                    shutil.rmtree(staging, ignore_errors=True)
+                    lock.unlink(missing_ok=True)
+        except OSError as err:
+            raise DatasetWriteError(f"cannot write {dataset_id} under {root}: {err}") from err
+        finally:
+            with contextlib.suppress(OSError):
+                staging_root.rmdir()
+        return final
 
 
 def _stage(dataset_id: str, episodes: Sequence[Episode], staging: Path, minari_fields: dict[str, Any], ours: dict[str, Any]) -> None:
