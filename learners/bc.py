@@ -22,7 +22,7 @@ from typing import Any, ClassVar
 import numpy as np
 import torch
 
-from learners.common.base import TorchLearner, pick_device, setup_continuous
+from learners.common.base import TorchLearner, acting_inputs, network_inputs, pick_device, setup_continuous
 from learners.common.config import build_config
 from learners.common.discrete import action_counts, valid_action_mask
 from learners.common.encoding import ObservationEncoder, stack_actions
@@ -42,6 +42,7 @@ class BCConfig:
     hidden: tuple[int, ...] = (256, 256)  # each agent's policy network
     lr: float = 3e-4
     bf16: bool | None = None  # None: where the hardware has fast bf16
+    observations: str = "own"  # what every agent's networks read: "own" (o_i) or "state" (the global state, the release's)
     device: str = "auto"
 
     def __post_init__(self) -> None:
@@ -68,6 +69,7 @@ class BCContinuous(TorchLearner):
         return squash(self.policy(obs).float(), self.actions)
 
     def update(self, batch: TorchBatch) -> dict[str, torch.Tensor]:
+        batch = network_inputs(batch, self.config.observations)
         obs, actions = self.encoder.stacked(batch.observations), self.actions.stacked(batch.actions)
         with autocast(self.device, self.bf16):
             loss = per_agent_mse(self.pi(obs), actions, self.actions).sum()
@@ -77,8 +79,9 @@ class BCContinuous(TorchLearner):
         return {"bc_loss": loss.detach()}
 
     @torch.no_grad()
-    def act(self, observations: Mapping[str, np.ndarray]) -> dict[str, np.ndarray]:
+    def act(self, observations: Mapping[str, np.ndarray], state: np.ndarray | None = None) -> dict[str, np.ndarray]:
         """Agent i: pi_i(o_i), on o_i alone."""
+        observations = acting_inputs(observations, state, self.config.observations)
         with autocast(self.device, self.bf16):
             action = self.pi(stacked_observations(self, observations))
         return {agent: a.cpu().numpy() for agent, a in self.actions.split(action[:, 0]).items()}

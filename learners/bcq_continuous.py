@@ -29,7 +29,7 @@ from typing import Any, ClassVar
 import numpy as np
 import torch
 
-from learners.common.base import TorchLearner, setup_continuous
+from learners.common.base import TorchLearner, acting_inputs, network_inputs, setup_continuous
 from learners.common.bcq import StackedPerturbation, StackedVAE
 from learners.common.config import CPU_NETWORKS, build_config
 from learners.common.networks import AMX_WIDTH, StackedMLP, adam, soft_update
@@ -60,6 +60,7 @@ class BCQContinuousConfig:
     target_candidates: int = 10
     act_candidates: int = 100
     bf16: bool | None = None  # None: where the hardware has fast bf16
+    observations: str = "own"  # what every agent's networks read: "own" (o_i) or "state" (the global state, the release's)
     device: str = "auto"
 
     def __post_init__(self) -> None:
@@ -136,6 +137,7 @@ class ContinuousBCQ(TorchLearner):
         return None, None
 
     def update(self, batch: TorchBatch) -> dict[str, torch.Tensor]:
+        batch = network_inputs(batch, self.config.observations)
         cfg = self.config
         obs, next_obs, actions = self._view(batch.observations), self._view(batch.next_observations), self._actions(batch.actions)
         m, b, k, lam = self.members, actions.shape[1], cfg.target_candidates, cfg.lam
@@ -178,8 +180,9 @@ class ContinuousBCQ(TorchLearner):
         return metrics
 
     @torch.no_grad()
-    def act(self, observations: Mapping[str, np.ndarray]) -> dict[str, np.ndarray]:
+    def act(self, observations: Mapping[str, np.ndarray], state: np.ndarray | None = None) -> dict[str, np.ndarray]:
         """The best of n perturbed VAE samples under Q^1: per agent on o_i (I-BCQ), or jointly on o (BCQ)."""
+        observations = acting_inputs(observations, state, self.config.observations)
         m, k = self.members, self.config.act_candidates
         obs = self._view({a: np.asarray(observations[a])[None] for a in self.agents}).expand(m, k, -1)
         with autocast(self.device, self.bf16):

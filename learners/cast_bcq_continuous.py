@@ -27,16 +27,31 @@ One update on a batch (o, a, r, o', done), the same rows for every agent:
 Execution, agent i on o_i alone: n candidates xi_i(o_i, G_i sample), argmax of Q~^1_i.
 
 Partners (`partners`), where a^m_-i comes from (Eq. 8, Algorithm 1 lines 9-11):
-- "policy" (default, the paper's reading: agent i best-responds to "a set of the
-  other agents' policies", Section 3 and Fig. 3): agent j's action is its current
-  execution policy at o_j, the best under Q~^1_j of `partner_candidates`
-  perturbed samples of G_j(o_j) (the `act` rule, with fewer candidates), no
-  gradient; lines 9-11 with the partners' policies as the sampled set;
-- "data": the dataset's a_-i, as earlier versions did (lines 9-11 read with the
-  batch's joint action as the partners' sample).
-The policy reading decodes `partner_candidates` more VAE samples per row at o
-(in the same decoder call as Eq. 6's): paper preset, HalfCheetah 2x3, 100 instead
-of 64 GFLOP per update.
+- "joint" (default, the paper's reading: "the agents that are not in the subteam
+  st follow the joint policy pi", Section 3; Eq. 7's a_-i = pi_-i(o_-i), "only
+  possible in centralized training"): pi(o) is Eq. 6's selection taken at o, the
+  best under Q_lam(o, .; phi) of `partner_candidates` candidate joint actions, each
+  agent's part a perturbed sample of its own VAE (xi_i(o_i, G_i sample)), no
+  gradient; a^m_-i = pi(o)_-i with subteam m at default;
+- "policy": agent j's action is its own decentralized execution policy at o_j, the
+  best under Q~^1_j of `partner_candidates` perturbed samples of G_j(o_j) (the
+  `act` rule, with fewer candidates), no gradient (this learner's earlier default;
+  it feeds Q~_j back into Delta_i);
+- "data": the dataset's a_-i, as the release's code does (lines 9-11 read with
+  the batch's joint action as the partners' sample).
+Both "joint" and "policy" decode `partner_candidates` more VAE samples per row at
+o (in the same decoder call as Eq. 6's); "joint" scores them with the joint critic
+(`partner_candidates` more joint rows per sample), "policy" with the Q~_j.
+
+Controls (`controls()`, evaluated beside the policy on the same episodes):
+`vae_mode`, every agent decodes its VAE at z = 0, no perturbation and no Q~
+choice (what the actions would be if Q~_i chose nothing); `joint_greedy`, the
+joint critic's best of `act_candidates` candidate joint actions (centralized
+execution, a diagnostic of the critic, not a decentralized policy).
+
+`observations="state"`: every agent's networks read the global state instead of
+o_i (the release's CAST-BCQ and MABCQ scripts), and so does the joint critic
+(one copy of the state per agent); execution then needs the state.
 
 Where the release's code and its text (or comments) disagree, the defaults (the
 "paper" preset) take the code's value: the decode-time latent clip is 0.05
@@ -70,14 +85,16 @@ from typing import Any, ClassVar
 import numpy as np
 import torch
 
-from learners.common.base import TorchLearner, setup_continuous
+from learners.common.base import TorchLearner, acting_inputs, network_inputs, setup_continuous
 from learners.common.bcq import StackedPerturbation, StackedVAE
 from learners.common.config import CPU_NETWORKS, build_config
+from learners.common.evaluation import Control
 from learners.common.networks import AMX_WIDTH, StackedMLP, adam, soft_update
 from learners.common.precision import autocast
 from learners.interface import LearnerSpec
 from ma_offline_envs import TorchBatch
 
+PARTNERS = ("joint", "policy", "data")
 JointValue = Callable[[torch.Tensor, torch.Tensor], torch.Tensor]  # (rows, joint obs), (rows, joint action) -> (rows,)
 
 
@@ -105,8 +122,9 @@ class CastBCQContinuousConfig:
     target_candidates: int = 10  # n in Eq. 6
     act_candidates: int = 100  # n at execution
     subteam_samples: int = 6  # M; subteams are enumerated where that needs no more joint values than 2 N M samples
-    partners: str = "policy"  # a^m_-i in Eq. 8: "policy" (the partners' current policies) or "data" (the dataset's)
-    partner_candidates: int = 10  # candidates per partner policy action with partners="policy"
+    partners: str = "joint"  # a^m_-i in Eq. 8: "joint" (pi(o), the paper), "policy" (each partner's own Q~_j) or "data"
+    partner_candidates: int = 10  # candidates at o for the partners' actions: joint actions ("joint"), per partner ("policy")
+    observations: str = "own"  # what every agent's networks read: "own" (o_i) or "state" (the global state, the release's)
     csaa: bool = True  # False: w/o CSAA
     subteams: bool = True  # False: w/o ST
     clipped_double_q: bool = True  # False: w/o CD
@@ -117,8 +135,8 @@ class CastBCQContinuousConfig:
     def __post_init__(self) -> None:
         if not 0.0 <= self.lam <= 1.0:
             raise ValueError(f"lam must be in [0, 1], got {self.lam}")
-        if self.partners not in ("policy", "data"):
-            raise ValueError(f"partners must be 'policy' or 'data', got {self.partners!r}")
+        if self.partners not in PARTNERS:
+            raise ValueError(f"partners must be one of {', '.join(map(repr, PARTNERS))}, got {self.partners!r}")
         for name in ("target_candidates", "act_candidates", "subteam_samples", "partner_candidates"):
             if getattr(self, name) < 1:
                 raise ValueError(f"{name} must be positive, got {getattr(self, name)}")
@@ -156,7 +174,7 @@ class CastBCQContinuous(TorchLearner):
         self.default = self.actions.stacked({a: d[None] for a, d in zip(self.agents, defaults, strict=True)})[:, 0]  # (N, W)
         self.own = torch.eye(n, dtype=torch.bool, device=self.device)  # own[i, j]: j is agent i itself
         self.enumerated = self._enumerate_variants(n)
-        self.partner_policies = cfg.partners == "policy" and cfg.csaa
+        self.partners_at_o = cfg.partners != "data" and cfg.csaa  # Eq. 8's partners act at o: decode candidates there
 
     def components(self) -> dict[str, Any]:
         return {
@@ -233,25 +251,32 @@ class CastBCQContinuous(TorchLearner):
     # --- Algorithm 1 -------------------------------------------------------------
     def update(self, batch: TorchBatch) -> dict[str, torch.Tensor]:
         cfg = self.config
+        batch = network_inputs(batch, cfg.observations)
         obs, next_obs = self.encoder.stacked(batch.observations), self.encoder.stacked(batch.next_observations)  # (N, B, W_o)
         joint_obs, joint_next_obs = self.encoder.joint(batch.observations), self.encoder.joint(batch.next_observations)
         actions = self.actions.stacked(batch.actions)  # (N, B, W)
         n, b, _ = actions.shape
-        k, kp = cfg.target_candidates, cfg.partner_candidates if self.partner_policies else 1
+        k, kp = cfg.target_candidates, cfg.partner_candidates if self.partners_at_o else 1
         with autocast(self.device, self.bf16):
             # Eq. 3: every agent's VAE
             noise = torch.randn(n, b, self.latent_dim, generator=self.generator, device=self.device)
             vae_loss = self.vae.loss(obs, actions, noise, self.actions.dim_counts, cfg.kl_weight)
 
             with torch.no_grad():
-                # one decoder pass: k candidates at every o' (Eq. 6) and kp at every o (the partners' policies;
-                # the first is the actor's proposal)
+                # one decoder pass: k candidates at every o' (Eq. 6) and kp at every o (the partners'; the first
+                # is the actor's proposal)
                 next_rows, obs_rows = next_obs.repeat_interleave(k, dim=1), obs.repeat_interleave(kp, dim=1)  # (N, B k, W_o)
                 rows = torch.cat([next_rows, obs_rows], dim=1)
                 proposals = self.vae.decode(rows, self.vae.prior(n, rows.shape[1], self.generator))
                 candidates = self.perturb_target(next_rows, proposals[:, : b * k])
                 here = proposals[:, b * k :].view(n, b, kp, -1)
-                partners = self._policy_actions(obs_rows, here) if self.partner_policies else None
+                partners = None
+                if self.partners_at_o and cfg.partners == "joint":
+                    partners = self._joint_greedy(
+                        self._joint_value(self.q_joint), joint_obs, self.perturb(obs_rows, here.flatten(1, 2)), kp
+                    )
+                elif self.partners_at_o:
+                    partners = self._policy_actions(obs_rows, here)
                 # Eq. 6 with Eq. 10: the best of the k candidate joint actions under the target critics
                 next_value = self._joint_value(self.q_joint_target)(
                     joint_next_obs.repeat_interleave(k, dim=0), self.actions.joint(candidates.transpose(0, 1))
@@ -291,6 +316,14 @@ class CastBCQContinuous(TorchLearner):
             "individual_target_mean": target.mean(),
         }
 
+    def _joint_greedy(self, joint_value: JointValue, joint_obs: torch.Tensor, options: torch.Tensor, kp: int) -> torch.Tensor:
+        """pi(o), (N, B, W): the best under `joint_value` of the kp candidate joint actions `options` (N, B kp, W) at every o."""
+        n, rows, width = options.shape
+        b = rows // kp
+        values = joint_value(joint_obs.repeat_interleave(kp, dim=0), self.actions.joint(options.transpose(0, 1))).view(b, kp)
+        best = values.argmax(dim=1)  # (B,)
+        return options.view(n, b, kp, width)[:, torch.arange(b, device=options.device), best]
+
     def _policy_actions(self, obs_rows: torch.Tensor, proposals: torch.Tensor) -> torch.Tensor:
         """Each agent's execution policy at its o_i: the best of the perturbed `proposals` (N, B, kp, W) under Q~^1_i."""
         n, b, kp, width = proposals.shape
@@ -301,12 +334,46 @@ class CastBCQContinuous(TorchLearner):
 
     # --- decentralized execution ----------------------------------------------
     @torch.no_grad()
-    def act(self, observations: Mapping[str, np.ndarray]) -> dict[str, np.ndarray]:
-        """Agent i: the best of n perturbed samples of G_i(o_i) under Q~^1_i(o_i, .); uses o_i alone."""
+    def act(self, observations: Mapping[str, np.ndarray], state: np.ndarray | None = None) -> dict[str, np.ndarray]:
+        """Agent i: the best of n perturbed samples of G_i(o_i) under Q~^1_i(o_i, .); uses o_i alone (the state with
+        observations="state")."""
         n, k = len(self.agents), self.config.act_candidates
-        obs = self.encoder.stacked({a: np.asarray(observations[a])[None] for a in self.agents}).expand(n, k, -1)
+        obs = self._one_step(observations, state).expand(n, k, -1)
         with autocast(self.device, self.bf16):
             candidates = self.perturb(obs, self.vae.decode(obs, self.vae.execution_latents))
             values = self.q_individual(torch.cat([obs, candidates], dim=-1), members=slice(0, n)).squeeze(-1)  # (N, k)
         best = candidates[torch.arange(n, device=self.device), values.argmax(dim=1)]  # (N, W)
-        return {agent: a.cpu().numpy() for agent, a in self.actions.split(best).items()}
+        return self._as_actions(best)
+
+    def _one_step(self, observations: Mapping[str, np.ndarray], state: np.ndarray | None) -> torch.Tensor:
+        """(N, 1, W_o): one step's inputs of every agent's networks."""
+        inputs = acting_inputs(observations, state, self.config.observations)
+        return self.encoder.stacked({a: np.asarray(inputs[a])[None] for a in self.agents})
+
+    def _as_actions(self, per_agent: torch.Tensor) -> dict[str, np.ndarray]:
+        return {agent: a.cpu().numpy() for agent, a in self.actions.split(per_agent).items()}
+
+    # --- controls: what the scores would be without Q~, and with the joint critic acting ------------
+    def controls(self) -> dict[str, Control]:
+        return {"vae_mode": Control(self.vae_mode_act), "joint_greedy": Control(self.joint_greedy_act)}
+
+    @torch.no_grad()
+    def vae_mode_act(self, observations: Mapping[str, np.ndarray], state: np.ndarray | None = None) -> dict[str, np.ndarray]:
+        """Every agent decodes its VAE at z = 0: no perturbation, no choice by Q~_i."""
+        obs = self._one_step(observations, state)
+        with autocast(self.device, self.bf16):
+            mode = self.vae.decode(obs, torch.zeros(len(self.agents), 1, self.latent_dim, device=self.device))
+        return self._as_actions(mode[:, 0])
+
+    @torch.no_grad()
+    def joint_greedy_act(self, observations: Mapping[str, np.ndarray], state: np.ndarray | None = None) -> dict[str, np.ndarray]:
+        """pi(o): the joint critic's best of n candidate joint actions (every agent's n execution candidates), centralized."""
+        n, k = len(self.agents), self.config.act_candidates
+        obs = self._one_step(observations, state)
+        inputs = acting_inputs(observations, state, self.config.observations)
+        joint_obs = self.encoder.joint({a: np.asarray(inputs[a])[None] for a in self.agents})  # (1, J_o)
+        with autocast(self.device, self.bf16):
+            rows = obs.expand(n, k, -1)
+            candidates = self.perturb(rows, self.vae.decode(rows, self.vae.execution_latents))  # (N, k, W)
+            best = self._joint_greedy(self._joint_value(self.q_joint), joint_obs, candidates, k)  # (N, 1, W)
+        return self._as_actions(best[:, 0])

@@ -19,19 +19,32 @@ One update on a batch (o, a, r, o', done):
 Execution: agent i takes argmax of Q~_i(o_i, .) over the actions passing its threshold.
 
 Where the partners' actions in Eq. 8 come from (`partners`):
-  "policy" (default, the paper's reading): agent i best-responds to a set of
-    the other agents' policies (Section 3, Fig. 3; Algorithm 1 lines 9-11):
-    partner j acts with its current execution policy, the argmax of Q~_j(o_j, .)
-    over its BCQ candidates, and the subteam masks of lines 9-10 turn that one
-    policy profile into the set of M profiles averaged over in line 11.
+  "joint" (default, the paper's reading: "the agents that are not in the
+    subteam follow the joint policy pi", Section 3; Eq. 7's a_-i = pi_-i(o_-i),
+    "only possible in centralized training"): pi(o) is the joint critic's greedy
+    joint action at o, the argmax of Q_lam(o, .) over the same candidate set as
+    Eq. 6's (every part passing its agent's BCQ threshold at o_i), read from the
+    critic phi that Eq. 8 itself evaluates, no gradient; a^m_-i = pi(o)_-i with
+    subteam m at default.
+  "policy": partner j acts with its own decentralized execution policy, the
+    argmax of Q~_j(o_j, .) over its BCQ candidates (this learner's earlier
+    default; it feeds Q~_j back into Delta_i, which is how the grid world's
+    "both stay" equilibrium can form).
   "data": the dataset's actions a_-i (the behavior policies), masked the same
-    way; Eq. 8 then scores a_i against the uncoordinated behavior partners.
+    way, as the release's code does; Eq. 8 then scores a_i against the
+    uncoordinated behavior partners.
+
+Controls (`controls()`, evaluated beside the policy on the same episodes):
+`vae_mode`, every agent's behavior model's most likely action (no Q~ at all);
+`joint_greedy`, the joint critic's argmax over the candidate joint actions
+(centralized execution: a diagnostic of the critic, not a decentralized policy).
 `joint_support=True` departs from Algorithm 1 line 5: a joint behavior
 classifier G(a | o) on the joint observation (as centralized BCQ has) keeps the
 joint actions with G(a|o) / max G > threshold, and only those are Eq. 6's
-candidates; with partners="policy" the partners' actions are also taken from
-them: agent i's partners play the supported joint action containing a_i with
-the largest sum of their Q~_j (their own policies where none is supported).
+candidates; the partners' actions are also taken from them: with "joint",
+pi(o) is the best supported joint action; with "policy", agent i's partners
+play the supported joint action containing a_i with the largest sum of their
+Q~_j (their own policies where none is supported).
 
 `counterfactual_from_target=True` evaluates Eq. 8 on the slowly moving target
 critics phi' rather than phi (phi, the default, is our reading of Eq. 8): a
@@ -67,9 +80,12 @@ from learners.common.discrete import (
     valid_action_mask,
 )
 from learners.common.encoding import JointActions, ObservationEncoder, stack_actions
+from learners.common.evaluation import Control
 from learners.common.networks import StackedMLP, soft_update
 from learners.interface import LearnerSpec
 from ma_offline_envs import TorchBatch
+
+PARTNERS = ("joint", "policy", "data")
 
 
 @dataclass(frozen=True)
@@ -85,15 +101,15 @@ class CastBCQDiscreteConfig:
     subteams: bool = True  # False: w/o ST
     clipped_double_q: bool = True  # False: w/o CD
     advantage_weighting: bool = False  # the release's clip(exp(Delta_i), 0, 10) weights in Eq. 9
-    partners: str = "policy"  # Eq. 8's a_-i: "policy" (the partners' current policies, the paper) or "data" (dataset actions)
+    partners: str = "joint"  # Eq. 8's a_-i: "joint" (pi(o), the paper), "policy" (each partner's own Q~_j) or "data" (dataset's)
     counterfactual_from_target: bool = False  # True: Eq. 8 reads the target critics phi' instead of phi (a stabilizer)
     joint_support: bool = False  # True: Eq. 6 candidates (and partners) from a joint behavior classifier; not Algorithm 1 line 5
     max_joint_actions: int = MAX_JOINT_ACTIONS  # the joint Q enumerates joint actions; refuse larger spaces
     device: str = "cpu"  # "cpu", "cuda" or "auto"
 
     def __post_init__(self) -> None:
-        if self.partners not in ("policy", "data"):
-            raise ValueError(f"partners must be 'policy' or 'data', got {self.partners!r}")
+        if self.partners not in PARTNERS:
+            raise ValueError(f"partners must be one of {', '.join(map(repr, PARTNERS))}, got {self.partners!r}")
 
 
 class CastBCQDiscrete(TorchLearner):
@@ -181,19 +197,36 @@ class CastBCQDiscrete(TorchLearner):
         n, m = len(self.agents), self.config.subteam_samples
         return subteam_masks(self.enumerated_subteams, n, m, batch, self.generator, self.device)
 
-    def partner_teams(self, stacked_obs: torch.Tensor, actions: torch.Tensor, supported: torch.Tensor | None = None) -> torch.Tensor:
+    def candidates(self, stacked_obs: torch.Tensor, joint_obs: torch.Tensor) -> torch.Tensor:
+        """(batch, J): Eq. 6's candidate joint actions at o (every part passing its BCQ threshold, or the joint support)."""
+        return self._joint_allowed(joint_obs) if self.joint_bc is not None else self.joint.allowed(self._allowed(stacked_obs))
+
+    def joint_policy(self, q: torch.Tensor, candidates: torch.Tensor) -> torch.Tensor:
+        """pi(o), (batch, N): the best of the `candidates` (batch, J) under the joint values `q` (batch, J)."""
+        return self.joint.table[masked_argmax(q, candidates)]
+
+    def partner_teams(
+        self,
+        stacked_obs: torch.Tensor,
+        actions: torch.Tensor,
+        supported: torch.Tensor | None = None,
+        joint_policy: torch.Tensor | None = None,
+    ) -> torch.Tensor:
         """(N, batch, N): the joint action agent i scores in Eq. 8 before masking, its own part its dataset action.
 
-        partners="data": the dataset's joint action for every i. partners="policy":
-        partner j's part is its current policy's action at o_j (`policy_actions`);
-        with `supported` (batch, J), agent i's partners play the supported joint
-        action containing a_i with the largest sum of their Q~_j, or their
-        policies where the support holds no joint action containing a_i.
+        partners="data": the dataset's joint action for every i. partners="joint":
+        `joint_policy` (batch, N), pi(o) from `joint_policy()`, with a_i in place of
+        agent i's part. partners="policy": partner j's part is its current policy's
+        action at o_j (`policy_actions`); with `supported` (batch, J), agent i's
+        partners play the supported joint action containing a_i with the largest sum
+        of their Q~_j, or their policies where the support holds no joint action containing a_i.
         """
         n, b = actions.shape
         data = actions.T.unsqueeze(0).expand(n, b, n)
         if self.config.partners == "data":
             return data
+        if self.config.partners == "joint":
+            return torch.where(self.own.unsqueeze(1), data, joint_policy.unsqueeze(0))  # teams[i, :, i] = a_i
         teams = self.policy_actions(stacked_obs).T.unsqueeze(0).expand(n, b, n).clone()
         teams[self.own.unsqueeze(1).expand(n, b, n)] = actions.reshape(-1)  # teams[i, :, i] = a_i
         if supported is None:
@@ -234,10 +267,7 @@ class CastBCQDiscrete(TorchLearner):
 
         # Eq. 6 with Eq. 10: target over the candidate joint actions at o'
         with torch.no_grad():
-            if self.joint_bc is not None:
-                candidates = self._joint_allowed(joint_next_obs)  # (B, J)
-            else:
-                candidates = self.joint.allowed(self._allowed(next_obs))  # (B, J)
+            candidates = self.candidates(next_obs, joint_next_obs)  # (B, J)
             next_value = masked_max(self.combined(self.joint_values(self.q_joint_target, joint_next_obs)), candidates)
             y = batch.rewards + cfg.gamma * batch.not_done * next_value
         q_all = self.joint_values(self.q_joint, joint_obs)  # (heads, B, J)
@@ -248,8 +278,10 @@ class CastBCQDiscrete(TorchLearner):
         with torch.no_grad():
             q_now = self.combined(self.joint_values(self.q_joint_target, joint_obs) if cfg.counterfactual_from_target else q_all)
             if cfg.csaa:
-                supported = self._joint_allowed(joint_obs) if self.joint_bc is not None else None
-                target = self.counterfactual(q_now, self.partner_teams(obs, actions, supported))
+                here = self.candidates(obs, joint_obs)  # (B, J)
+                supported = here if self.joint_bc is not None else None
+                greedy = self.joint_policy(q_now, here) if cfg.partners == "joint" else None
+                target = self.counterfactual(q_now, self.partner_teams(obs, actions, supported, greedy))
             else:
                 target = q_now.gather(1, joint_action.unsqueeze(1)).squeeze(1).expand(n, b)
             weights = target.exp().clamp(0, 10) if cfg.advantage_weighting else torch.ones_like(target)
@@ -273,4 +305,25 @@ class CastBCQDiscrete(TorchLearner):
         """Agent i: argmax of Q~_i(o_i, .) over its BCQ candidates; uses o_i alone."""
         obs = self.encoder.stacked({a: np.asarray(observations[a])[None] for a in self.agents})  # (N, 1, W)
         chosen = masked_argmax(self.q_individual(obs), self._allowed(obs))[:, 0]
+        return self._as_actions(chosen)
+
+    def _as_actions(self, chosen: torch.Tensor) -> dict[str, int]:
         return {agent: int(a) for agent, a in zip(self.agents, chosen.tolist(), strict=True)}
+
+    # --- controls: what the scores would be without Q~, and with the joint critic acting ------------
+    def controls(self) -> dict[str, Control]:
+        return {"vae_mode": Control(self.behavior_mode_act), "joint_greedy": Control(self.joint_greedy_act)}
+
+    @torch.no_grad()
+    def behavior_mode_act(self, observations: Mapping[str, np.ndarray]) -> dict[str, int]:
+        """Every agent's behavior model's most likely action at o_i: no value at all."""
+        obs = self.encoder.stacked({a: np.asarray(observations[a])[None] for a in self.agents})
+        return self._as_actions(self._bc_logits(obs).argmax(dim=-1)[:, 0])
+
+    @torch.no_grad()
+    def joint_greedy_act(self, observations: Mapping[str, np.ndarray]) -> dict[str, int]:
+        """pi(o): the joint critic's best candidate joint action at the joint observation (centralized)."""
+        batch = {a: np.asarray(observations[a])[None] for a in self.agents}
+        obs, joint_obs = self.encoder.stacked(batch), self.encoder.joint(batch)
+        greedy = self.joint_policy(self.combined(self.joint_values(self.q_joint, joint_obs)), self.candidates(obs, joint_obs))
+        return self._as_actions(greedy[0])

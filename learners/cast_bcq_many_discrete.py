@@ -46,10 +46,21 @@ Departures from the paper, and why:
   multiplications, which is what lets Eq. 8 score 2 N M joint actions per row.
 
 Where the partners' actions in Eq. 8 come from (`partners`), as in
-`learners.cast_bcq_discrete`: "policy" (default, the paper's reading, Section 3,
-Fig. 3, Algorithm 1 lines 9-11): partner j plays its current execution policy
-pi_j(o_j, m_j); "data": the dataset's a_j. Subteams are enumerated when the
-2^(N-1) subsets of the others number at most M, else M are drawn per row.
+`learners.cast_bcq_discrete`: "joint" (default, the paper's reading: the partners
+"follow the joint policy pi", Section 3, Eq. 7): pi(s) is the joint critic's
+greedy choice at s, the best under Q_lam(s, .; phi) of `partner_candidates`
+joint actions, each agent's part drawn from its behavior model G_i among its
+available actions that pass its BCQ threshold, plus the joint action of the
+execution policies (so pi(s) is never worse under Q than what the agents would
+do; the joint space cannot be listed, so candidates are sampled as Algorithm 1
+line 5 samples its proposals), no gradient; "policy": partner j plays its own
+execution policy pi_j(o_j, m_j); "data": the dataset's a_j (the release's code).
+Subteams are enumerated when the 2^(N-1) subsets of the others number at most
+M, else M are drawn per row.
+
+Controls (`controls()`, evaluated beside the policy on the same episodes):
+`vae_mode`, every agent's behavior model's most likely available action;
+`joint_greedy`, pi(s) at execution (centralized: it reads the global state).
 
 Ablations (flags): csaa=False regresses Q~_i to Q_lam(s, a) (w/o CSAA);
 subteams=False keeps only the empty subteam (w/o ST); clipped_double_q=False
@@ -71,6 +82,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from learners.cast_bcq_discrete import PARTNERS  # one list of readings for both discrete forms
 from learners.common.base import TorchLearner, pick_device
 from learners.common.config import build_config
 from learners.common.discrete import (
@@ -83,6 +95,7 @@ from learners.common.discrete import (
     valid_action_mask,
 )
 from learners.common.encoding import ObservationEncoder, encode, encoded_dim, stack_actions
+from learners.common.evaluation import Control
 from learners.common.networks import StackedMLP, soft_update
 from learners.interface import LearnerSpec
 from ma_offline_envs import TorchBatch
@@ -110,12 +123,15 @@ class CastBCQManyDiscreteConfig:
     subteams: bool = True  # False: w/o ST
     clipped_double_q: bool = True  # False: w/o CD
     advantage_weighting: bool = False  # the release's clip(exp(Delta_i), 0, 10) weights in Eq. 9
-    partners: str = "policy"  # Eq. 8's a_-i: "policy" (the partners' current policies, the paper) or "data" (dataset actions)
+    partners: str = "joint"  # Eq. 8's a_-i: "joint" (pi(s), the paper), "policy" (each partner's own Q~_j) or "data"
+    partner_candidates: int = 10  # sampled candidate joint actions for pi(s) ("joint" partners and the joint_greedy control)
     device: str = "cpu"  # "cpu", "cuda" or "auto"
 
     def __post_init__(self) -> None:
-        if self.partners not in ("policy", "data"):
-            raise ValueError(f"partners must be 'policy' or 'data', got {self.partners!r}")
+        if self.partners not in PARTNERS:
+            raise ValueError(f"partners must be one of {', '.join(map(repr, PARTNERS))}, got {self.partners!r}")
+        if self.partner_candidates < 1:
+            raise ValueError(f"partner_candidates must be positive, got {self.partner_candidates}")
         if not self.critic_hidden:
             raise ValueError("critic_hidden needs at least one layer (its first layer reads the one-hot actions)")
         if not 0.0 <= self.lam <= 1.0 or self.subteam_samples < 1:
@@ -192,23 +208,43 @@ class CastBCQManyDiscrete(TorchLearner):
     def _bc_logits(self, obs: torch.Tensor, available: torch.Tensor) -> torch.Tensor:
         return self.bc(obs).masked_fill(~available, float("-inf"))
 
+    def _allowed(self, obs: torch.Tensor, available: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """G_i's logits among the available actions, and the available actions that pass the BCQ threshold, (N, B, A) each."""
+        logits = self._bc_logits(obs, available)
+        return logits, bcq_allowed(logits, self.config.threshold) & available
+
     def policy_actions(self, obs: torch.Tensor, available: torch.Tensor) -> torch.Tensor:
         """(N, batch): every agent's execution policy, argmax of Q~_i over its available actions that pass its BCQ threshold."""
-        allowed = bcq_allowed(self._bc_logits(obs, available), self.config.threshold) & available
-        return masked_argmax(self.q_individual(obs), allowed)
+        return masked_argmax(self.q_individual(obs), self._allowed(obs, available)[1])
+
+    def joint_policy(
+        self, states: torch.Tensor, obs: torch.Tensor, available: torch.Tensor, generator: torch.Generator | None = None
+    ) -> torch.Tensor:
+        """pi(s), (N, batch): the best under Q_lam(s, .; phi) of the execution policies' joint action and
+        `partner_candidates` joint actions drawn from the agents' behavior models (BCQ-filtered, available);
+        drawn with `generator` (default: the training stream's)."""
+        n, b, _ = obs.shape
+        logits, allowed = self._allowed(obs, available)
+        probs = torch.softmax(logits.masked_fill(~allowed, float("-inf")), dim=-1).reshape(n * b, -1)
+        k = self.config.partner_candidates
+        drawn = torch.multinomial(probs, k, replacement=True, generator=generator or self.generator).view(n, b, k)  # (N, B, K)
+        own = masked_argmax(self.q_individual(obs), allowed).unsqueeze(-1)  # (N, B, 1)
+        candidates = torch.cat([own, drawn], dim=-1).permute(2, 1, 0)  # (K + 1, B, N)
+        best = self.combined(self.q_joint(states, candidates)).argmax(dim=0)  # (B,)
+        return candidates[best, torch.arange(b, device=self.device)].T  # (N, B)
 
     def combined(self, q: torch.Tensor) -> torch.Tensor:
         """Eq. 10 over the heads: (heads, ...) -> (...); one head means lam = 1."""
         lam = self.config.lam
         return lam * q.min(dim=0).values + (1 - lam) * q.max(dim=0).values
 
-    def partner_teams(self, obs: torch.Tensor, actions: torch.Tensor, available: torch.Tensor) -> torch.Tensor:
+    def partner_teams(self, states: torch.Tensor, obs: torch.Tensor, actions: torch.Tensor, available: torch.Tensor) -> torch.Tensor:
         """(N, batch, N): the joint action agent i scores in Eq. 8 before masking, its own part its dataset action a_i."""
         n, b = actions.shape
         if self.config.partners == "data":
             return actions.T.unsqueeze(0).expand(n, b, n)
-        teams = self.policy_actions(obs, available).T.unsqueeze(0).expand(n, b, n)
-        return torch.where(self.own.unsqueeze(1), actions.T.unsqueeze(0), teams)  # teams[i, :, i] = a_i
+        partners = self.joint_policy(states, obs, available) if self.config.partners == "joint" else self.policy_actions(obs, available)
+        return torch.where(self.own.unsqueeze(1), actions.T.unsqueeze(0), partners.T.unsqueeze(0))  # teams[i, :, i] = a_i
 
     def counterfactual(self, states: torch.Tensor, teams: torch.Tensor) -> torch.Tensor:
         """Eq. 8: Delta_i for every agent, (N, batch), from the states (B, S) and `partner_teams` (N, B, N).
@@ -250,7 +286,7 @@ class CastBCQManyDiscrete(TorchLearner):
         # Eq. 8 (or the plain joint value, w/o CSAA), then Eq. 9
         with torch.no_grad():
             if cfg.csaa:
-                target = self.counterfactual(states, self.partner_teams(obs, actions, available))
+                target = self.counterfactual(states, self.partner_teams(states, obs, actions, available))
             else:
                 target = self.combined(q_taken).expand(n, b)
             weights = target.exp().clamp(0, 10) if cfg.advantage_weighting else torch.ones_like(target)
@@ -274,4 +310,32 @@ class CastBCQManyDiscrete(TorchLearner):
         """Agent i: pi_i(o_i, m_i), from o_i and its ``infos[agent]["action_mask"]`` m_i alone (all actions without masks)."""
         obs = self.encoder.stacked({a: np.asarray(observations[a])[None] for a in self.agents})  # (N, 1, W)
         chosen = self.policy_actions(obs, available_actions(self.agents, action_masks, self.valid, 1))[:, 0]
+        return self._as_actions(chosen)
+
+    def _as_actions(self, chosen: torch.Tensor) -> dict[str, int]:
         return {agent: int(a) for agent, a in zip(self.agents, chosen.tolist(), strict=True)}
+
+    # --- controls: what the scores would be without Q~, and with the joint critic acting ------------
+    def controls(self) -> dict[str, Control]:
+        return {"vae_mode": Control(self.behavior_mode_act), "joint_greedy": Control(self.joint_greedy_act)}
+
+    @torch.no_grad()
+    def behavior_mode_act(
+        self, observations: Mapping[str, np.ndarray], action_masks: Mapping[str, np.ndarray] | None = None
+    ) -> dict[str, int]:
+        """Every agent's behavior model's most likely available action: no value at all."""
+        obs = self.encoder.stacked({a: np.asarray(observations[a])[None] for a in self.agents})
+        available = available_actions(self.agents, action_masks, self.valid, 1)
+        return self._as_actions(self._bc_logits(obs, available).argmax(dim=-1)[:, 0])
+
+    @torch.no_grad()
+    def joint_greedy_act(
+        self, observations: Mapping[str, np.ndarray], action_masks: Mapping[str, np.ndarray] | None = None, state: np.ndarray | None = None
+    ) -> dict[str, int]:
+        """pi(s) at execution: the joint critic's choice (centralized; it reads the global state)."""
+        if state is None:
+            raise ValueError("joint_greedy reads the global state: call it with state=env.state()")
+        obs = self.encoder.stacked({a: np.asarray(observations[a])[None] for a in self.agents})
+        available = available_actions(self.agents, action_masks, self.valid, 1)
+        draws = torch.Generator().manual_seed(0)  # evaluation never advances the training stream
+        return self._as_actions(self.joint_policy(self._states(np.asarray(state)[None]), obs, available, draws)[:, 0])

@@ -59,7 +59,7 @@ from typing import Any, ClassVar
 import numpy as np
 import torch
 
-from learners.common.base import setup_continuous
+from learners.common.base import acting_inputs, network_inputs, setup_continuous
 from learners.common.bcq import StackedVAE
 from learners.common.config import build_config
 from learners.common.encoding import encode, encoded_dim
@@ -112,6 +112,7 @@ class CFCQLConfig:
     behavior_kl_weight: float = 0.5  # also sets the decoder's std in the density estimate, sqrt(weight / 4)
     behavior_samples: int = 20  # importance samples per density estimate
     bf16: bool | None = None  # None: where the hardware has fast bf16
+    observations: str = "own"  # what every agent's networks read: "own" (o_i) or "state" (the global state, the release's)
     device: str = "auto"
 
     def __post_init__(self) -> None:
@@ -218,6 +219,7 @@ class CFCQL(CountingLearner):
         return counterfactual_weights(self.log_pi - log_mu, self.config.cf_tau)
 
     def update(self, batch: TorchBatch) -> dict[str, torch.Tensor]:
+        batch = network_inputs(batch, self.config.observations)
         cfg, n = self.config, len(self.agents)
         obs, next_obs = self.encoder.stacked(batch.observations), self.encoder.stacked(batch.next_observations)
         states, next_states = encode(self.spec.state_space, batch.states), encode(self.spec.state_space, batch.next_states)
@@ -285,8 +287,9 @@ class CFCQL(CountingLearner):
         return loss.detach()
 
     @torch.no_grad()
-    def act(self, observations: Mapping[str, np.ndarray]) -> dict[str, np.ndarray]:
+    def act(self, observations: Mapping[str, np.ndarray], state: np.ndarray | None = None) -> dict[str, np.ndarray]:
         """Agent i: pi_i(o_i), on o_i alone."""
+        observations = acting_inputs(observations, state, self.config.observations)
         with autocast(self.device, self.bf16):
             action = self.pi(stacked_observations(self, observations))
         return {agent: a.cpu().numpy() for agent, a in self.actions.split(action[:, 0]).items()}

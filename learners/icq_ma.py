@@ -33,7 +33,7 @@ from typing import Any, ClassVar
 import numpy as np
 import torch
 
-from learners.common.base import TorchLearner, setup_continuous
+from learners.common.base import TorchLearner, acting_inputs, network_inputs, setup_continuous
 from learners.common.config import build_config
 from learners.common.encoding import encode, encoded_dim
 from learners.common.icq import batch_softmax_weights
@@ -61,6 +61,7 @@ class ICQMAConfig:
     log_std_min: float = -5.0
     log_std_max: float = 2.0
     bf16: bool | None = None  # None: where the hardware has fast bf16
+    observations: str = "own"  # what every agent's networks read: "own" (o_i) or "state" (the global state, the release's)
     device: str = "auto"
 
     def __post_init__(self) -> None:
@@ -125,6 +126,7 @@ class ICQMA(TorchLearner):
 
     # --- one update --------------------------------------------------------------
     def update(self, batch: TorchBatch) -> dict[str, torch.Tensor]:
+        batch = network_inputs(batch, self.config.observations)
         cfg = self.config
         obs, next_obs = self.encoder.stacked(batch.observations), self.encoder.stacked(batch.next_observations)
         actions, next_actions = self.actions.stacked(batch.actions), self.actions.stacked(batch.next_actions)
@@ -169,8 +171,9 @@ class ICQMA(TorchLearner):
         }
 
     @torch.no_grad()
-    def act(self, observations: Mapping[str, np.ndarray]) -> dict[str, np.ndarray]:
+    def act(self, observations: Mapping[str, np.ndarray], state: np.ndarray | None = None) -> dict[str, np.ndarray]:
         """Agent i: the mean of pi_i(o_i); uses o_i alone."""
+        observations = acting_inputs(observations, state, self.config.observations)
         obs = self.encoder.stacked({a: np.asarray(observations[a])[None] for a in self.agents})
         with autocast(self.device, self.bf16):
             mean, _ = self._policy(obs)

@@ -38,7 +38,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from learners.common.base import TorchLearner, setup_continuous
+from learners.common.base import TorchLearner, acting_inputs, network_inputs, setup_continuous
 from learners.common.config import build_config
 from learners.common.networks import AMX_WIDTH, StackedMLP, adam, soft_update
 from learners.common.offline import expectile_loss, real_dims, squash, stacked_observations, twin
@@ -65,6 +65,7 @@ class IQLConfig:
     log_std_max: float = 2.0
     centralized: bool = False  # Q(o, a) and V(o) on the joint observation and action
     bf16: bool | None = None  # None: where the hardware has fast bf16
+    observations: str = "own"  # what every agent's networks read: "own" (o_i) or "state" (the global state, the release's)
     device: str = "auto"
 
     def __post_init__(self) -> None:
@@ -128,6 +129,7 @@ class IQL(TorchLearner):
 
     # --- one update ----------------------------------------------------------------
     def update(self, batch: TorchBatch) -> dict[str, torch.Tensor]:
+        batch = network_inputs(batch, self.config.observations)
         cfg, m = self.config, self.members
         obs, next_obs, actions = self.views(batch)
         with autocast(self.device, self.bf16):
@@ -157,8 +159,9 @@ class IQL(TorchLearner):
         }
 
     @torch.no_grad()
-    def act(self, observations: Mapping[str, np.ndarray]) -> dict[str, np.ndarray]:
+    def act(self, observations: Mapping[str, np.ndarray], state: np.ndarray | None = None) -> dict[str, np.ndarray]:
         """Agent i: the mean of pi_i(o_i), on o_i alone."""
+        observations = acting_inputs(observations, state, self.config.observations)
         with autocast(self.device, self.bf16):
             action = self.mean(stacked_observations(self, observations))
         return {agent: a.cpu().numpy() for agent, a in self.actions.split(action[:, 0]).items()}

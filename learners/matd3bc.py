@@ -32,7 +32,7 @@ from typing import Any, ClassVar
 import numpy as np
 import torch
 
-from learners.common.base import setup_continuous
+from learners.common.base import acting_inputs, network_inputs, setup_continuous
 from learners.common.config import build_config
 from learners.common.networks import AMX_WIDTH, StackedMLP, adam, soft_update
 from learners.common.offline import (
@@ -67,6 +67,7 @@ class MATD3BCConfig:
     noise_clip: float = 0.5
     policy_freq: int = 2  # actor and target updates every this many critic updates
     bf16: bool | None = None  # None: where the hardware has fast bf16
+    observations: str = "own"  # what every agent's networks read: "own" (o_i) or "state" (the global state, the release's)
     device: str = "auto"
 
     def __post_init__(self) -> None:
@@ -111,6 +112,7 @@ class MATD3BC(CountingLearner):
         return torch.cat([joint_obs, self.actions.joint(stacked_actions.transpose(0, 1))], dim=-1)
 
     def update(self, batch: TorchBatch) -> dict[str, torch.Tensor]:
+        batch = network_inputs(batch, self.config.observations)
         cfg = self.config
         obs, next_obs = self.encoder.stacked(batch.observations), self.encoder.stacked(batch.next_observations)
         joint_obs, joint_next = self.encoder.joint(batch.observations), self.encoder.joint(batch.next_observations)
@@ -144,8 +146,9 @@ class MATD3BC(CountingLearner):
         return metrics | self.held
 
     @torch.no_grad()
-    def act(self, observations: Mapping[str, np.ndarray]) -> dict[str, np.ndarray]:
+    def act(self, observations: Mapping[str, np.ndarray], state: np.ndarray | None = None) -> dict[str, np.ndarray]:
         """Agent i: pi_i(o_i), on o_i alone."""
+        observations = acting_inputs(observations, state, self.config.observations)
         with autocast(self.device, self.bf16):
             action = self.pi(stacked_observations(self, observations))
         return {agent: a.cpu().numpy() for agent, a in self.actions.split(action[:, 0]).items()}

@@ -43,7 +43,7 @@ from typing import Any, ClassVar
 import numpy as np
 import torch
 
-from learners.common.base import TorchLearner, setup_continuous
+from learners.common.base import TorchLearner, acting_inputs, network_inputs, setup_continuous
 from learners.common.config import build_config
 from learners.common.networks import AMX_WIDTH, StackedMLP, adam, soft_update
 from learners.common.offline import (
@@ -94,6 +94,7 @@ class OMARConfig:
     action_reg: float = 1e-3  # weight of E||pi(o)||^2
     grad_clip: float = 0.5
     bf16: bool | None = None  # None: where the hardware has fast bf16
+    observations: str = "own"  # what every agent's networks read: "own" (o_i) or "state" (the global state, the release's)
     device: str = "auto"
 
     def __post_init__(self) -> None:
@@ -135,6 +136,7 @@ class OMAR(TorchLearner):
         return self.critic(x, members=slice(0, n), frozen=frozen).view(n, b, k)
 
     def update(self, batch: TorchBatch) -> dict[str, torch.Tensor]:
+        batch = network_inputs(batch, self.config.observations)
         cfg, n = self.config, len(self.agents)
         obs, next_obs = self.encoder.stacked(batch.observations), self.encoder.stacked(batch.next_observations)
         actions = self.actions.stacked(batch.actions)
@@ -186,8 +188,9 @@ class OMAR(TorchLearner):
         }
 
     @torch.no_grad()
-    def act(self, observations: Mapping[str, np.ndarray]) -> dict[str, np.ndarray]:
+    def act(self, observations: Mapping[str, np.ndarray], state: np.ndarray | None = None) -> dict[str, np.ndarray]:
         """Agent i: pi_i(o_i), on o_i alone."""
+        observations = acting_inputs(observations, state, self.config.observations)
         with autocast(self.device, self.bf16):
             action = self.pi(stacked_observations(self, observations))
         return {agent: a.cpu().numpy() for agent, a in self.actions.split(action[:, 0]).items()}

@@ -10,6 +10,7 @@ import learners
 import ma_offline_envs
 from learners import CheckpointError, LearnerSpec, TrainConfig
 from learners.cast_bcq_discrete import CastBCQDiscrete
+from learners.common.training import RunMismatchError
 
 DISCRETE = ["cast-bcq", "bcq", "i-bcq", "i-icq"]
 ENV = "ma_offline_envs/cliff_nav-v0"
@@ -181,7 +182,7 @@ def one_observation(n_agents: int) -> dict[str, np.ndarray]:
 def test_policy_partners_two_agents_by_hand():
     """partners="policy": the other agent plays its BCQ-filtered argmax of Q~_j, then is masked or not."""
     learner = with_known_policies(
-        CastBCQDiscrete(spec_for(2), hidden=()),
+        CastBCQDiscrete(spec_for(2), hidden=(), partners="policy"),
         q_individual=[[5.0, 0.0, 0.0], [9.0, 0.0, 3.0]],  # agent_0's policy: 0; agent_1's best value, 0, is filtered out
         bc_logits=[[0.0, 0.0, 0.0], [-10.0, 0.0, 0.0]],  # G_1(0) / max G_1 = e^-10 < 0.3, so agent_1's policy: 2
     )
@@ -204,7 +205,7 @@ def test_policy_partners_two_agents_by_hand():
 
 def test_policy_partners_three_agents_by_hand():
     learner = with_known_policies(
-        CastBCQDiscrete(spec_for(3, n_actions=2, default=0), hidden=()),
+        CastBCQDiscrete(spec_for(3, n_actions=2, default=0), hidden=(), partners="policy"),
         q_individual=[[1.0, 0.0], [0.0, 1.0], [1.0, 0.0]],  # policies 0, 1, 0
         bc_logits=[[0.0, 0.0]] * 3,
     )
@@ -227,7 +228,7 @@ def test_policy_partners_three_agents_by_hand():
 
 def test_joint_support_partners_play_a_supported_joint_action_with_the_own_action():
     learner = with_known_policies(
-        CastBCQDiscrete(spec_for(3, n_actions=2, default=0), hidden=(), joint_support=True),
+        CastBCQDiscrete(spec_for(3, n_actions=2, default=0), hidden=(), joint_support=True, partners="policy"),
         q_individual=[[1.0, 0.0], [0.0, 1.0], [0.0, 2.0]],  # policies 0, 1, 1
         bc_logits=[[0.0, 0.0]] * 3,
     )
@@ -243,7 +244,7 @@ def test_joint_support_partners_play_a_supported_joint_action_with_the_own_actio
     assert nothing.tolist() == learner.partner_teams(obs, actions).tolist()  # no support: the partners' own policies
 
 
-@pytest.mark.parametrize("partners", ["policy", "data"])
+@pytest.mark.parametrize("partners", ["joint", "policy", "data"])
 @pytest.mark.parametrize(
     "flags",
     [{}, {"csaa": False}, {"subteams": False}, {"clipped_double_q": False}, {"joint_support": True}, {"counterfactual_from_target": True}],
@@ -323,9 +324,38 @@ def test_training_loop_logs_checkpoints_and_resumes_identically(spec, dataset, t
     learners.train(learners.make("cast-bcq", spec, seed=4), dataset, half, learner_name="cast-bcq", out_dir=tmp_path / "split")
     resumed_learner = learners.make("cast-bcq", spec, seed=123)  # its own init is overwritten by the checkpoint
     resumed = learners.train(resumed_learner, dataset, config, learner_name="cast-bcq", out_dir=tmp_path / "split")
-    assert resumed == whole
-    assert (tmp_path / "split" / "progress.csv").read_text() == (tmp_path / "whole" / "progress.csv").read_text()
+    # the 200-step run's final evaluation ran the controls (controls="final"); extending it keeps them, and changes nothing else
+    controls = {f"{c}_{k}" for c in ("vae_mode", "joint_greedy") for k in ("return_mean", "return_std", "success_rate")}
+    assert controls <= set(resumed[1]) and controls.isdisjoint(whole[1])
+    assert [{k: v for k, v in row.items() if k not in controls or row["step"] == 300} for row in resumed] == whole
+    assert controls <= set(whole[2])  # the last evaluation of either
     assert (tmp_path / "whole" / "config.json").exists()
+
+
+class Interrupted(Exception):
+    pass
+
+
+def test_a_run_stopped_between_evaluations_resumes_to_the_same_record(spec, dataset, tmp_path):
+    """Stopped at update 250 of 300 (after the checkpoint at 200), then resumed: the same history and progress.csv, controls included."""
+    config = TrainConfig(steps=300, batch_size=64, eval_every=100, eval_episodes=2, seed=4)
+    whole = learners.train(learners.make("cast-bcq", spec, seed=4), dataset, config, learner_name="cast-bcq", out_dir=tmp_path / "whole")
+    stopped = learners.make("cast-bcq", spec, seed=4)
+    update, count = stopped.update, iter(range(1, 10**6))
+
+    def update_until_250(batch):
+        if next(count) > 250:
+            raise Interrupted
+        return update(batch)
+
+    stopped.update = update_until_250
+    with pytest.raises(Interrupted):
+        learners.train(stopped, dataset, config, learner_name="cast-bcq", out_dir=tmp_path / "stopped")
+    resumed = learners.train(
+        learners.make("cast-bcq", spec, seed=123), dataset, config, learner_name="cast-bcq", out_dir=tmp_path / "stopped"
+    )
+    assert resumed == whole
+    assert (tmp_path / "stopped" / "progress.csv").read_text() == (tmp_path / "whole" / "progress.csv").read_text()
 
 
 def test_cast_bcq_stays_successful_on_the_1000_episode_data(tmp_path):
@@ -341,3 +371,151 @@ def test_cast_bcq_stays_successful_on_the_1000_episode_data(tmp_path):
     success = [row["success_rate"] == 1.0 for row in learners.train(learner, data, config, learner_name="cast-bcq")]
     assert any(success), success
     assert all(success[success.index(True) :]), success
+
+
+# --- Eq. 8 with the paper's partners: the joint policy pi(o) -------------------------------------------------------------
+
+
+def test_joint_partners_two_agents_by_hand():
+    """partners="joint" (the default): the others play pi(o), the joint critic's best candidate joint action at o."""
+    learner = with_known_policies(
+        CastBCQDiscrete(spec_for(2), hidden=()),
+        q_individual=[[0.0, 0.0, 0.0], [0.0, 0.0, 0.0]],  # Q~ plays no part in pi(o)
+        bc_logits=[[0.0, 0.0, 0.0], [0.0, 0.0, -10.0]],  # agent_1's action 2 fails its BCQ threshold
+    )
+    assert learner.config.partners == "joint"
+    obs, joint_obs = learner.encoder.stacked(one_observation(2)), learner.encoder.joint(one_observation(2))
+    q = torch.arange(9, dtype=torch.float32).view(1, 9) ** 2  # Q(a0, a1) = (3 * a0 + a1)^2
+
+    def Q(a0, a1):
+        return float((3 * a0 + a1) ** 2)
+
+    greedy = learner.joint_policy(q, learner.candidates(obs, joint_obs))
+    assert greedy.tolist() == [[2, 1]]  # (2, 2) has the largest value but a_1 = 2 is not a candidate
+    actions = torch.tensor([[2], [0]])  # dataset: agent_0 took 2, agent_1 took 0; default 1
+    teams = learner.partner_teams(obs, actions, joint_policy=greedy)
+    assert teams[:, 0].tolist() == [[2, 1], [2, 0]]  # agent i keeps its own dataset action, the other plays pi(o)
+    delta_0 = ((Q(2, 1) - Q(1, 1)) + (Q(2, 1) - Q(1, 1))) / 2  # pi_1(o) = 1 is the default already
+    delta_1 = ((Q(2, 0) - Q(2, 1)) + (Q(1, 0) - Q(1, 1))) / 2  # pi_0(o) = 2, or masked to 1
+    assert (delta_0, delta_1) == (33.0, -10.0)
+    assert learner.counterfactual(q, teams)[:, 0].tolist() == pytest.approx([delta_0, delta_1])
+
+
+def test_joint_partners_three_agents_by_hand():
+    learner = with_known_policies(
+        CastBCQDiscrete(spec_for(3, n_actions=2, default=0), hidden=()),
+        q_individual=[[0.0, 0.0]] * 3,
+        bc_logits=[[0.0, 0.0], [0.0, 0.0], [0.0, -10.0]],  # agent_2's candidates: {0}
+    )
+    obs, joint_obs = learner.encoder.stacked(one_observation(3)), learner.encoder.joint(one_observation(3))
+
+    def Q(a0, a1, a2):
+        return float(2 ** (4 * a0 + 2 * a1 + a2))
+
+    q = torch.tensor([[Q(*a) for a in itertools.product(range(2), repeat=3)]])
+    greedy = learner.joint_policy(q, learner.candidates(obs, joint_obs))
+    assert greedy.tolist() == [[1, 1, 0]]
+    actions = torch.tensor([[1], [1], [1]])
+    teams = learner.partner_teams(obs, actions, joint_policy=greedy)
+    assert teams[:, 0].tolist() == [[1, 1, 0], [1, 1, 0], [1, 1, 1]]
+    # agent_0: partners (1, 0); subteams {}, {1}, {2}, {1, 2} give (1, 0), (0, 0), (1, 0), (0, 0)
+    delta_0 = sum(Q(1, b, c) - Q(0, b, c) for b, c in [(1, 0), (0, 0), (1, 0), (0, 0)]) / 4
+    delta_1 = sum(Q(a, 1, c) - Q(a, 0, c) for a, c in [(1, 0), (0, 0), (1, 0), (0, 0)]) / 4
+    delta_2 = sum(Q(a, b, 1) - Q(a, b, 0) for a, b in [(1, 1), (0, 1), (1, 0), (0, 0)]) / 4
+    assert (delta_0, delta_1, delta_2) == (37.5, 25.5, 21.25)
+    assert learner.counterfactual(q, teams)[:, 0].tolist() == pytest.approx([delta_0, delta_1, delta_2])
+
+
+def test_the_update_scores_against_the_joint_policy_of_the_critic_it_reads(spec, dataset):
+    """Inside `update`, Eq. 8's partners are pi(o) of the current critic phi: the same targets as by the pieces above."""
+    learner = learners.make("cast-bcq", spec, seed=0)
+    batch = dataset.sample(16, np.random.default_rng(0)).to_torch()
+    obs, joint_obs = learner.encoder.stacked(batch.observations), learner.encoder.joint(batch.observations)
+    actions = torch.stack([batch.actions[a].long() for a in learner.agents])
+    with torch.no_grad():
+        q = learner.combined(learner.joint_values(learner.q_joint, joint_obs))
+        greedy = learner.joint_policy(q, learner.candidates(obs, joint_obs))
+        best = q.masked_fill(~learner.candidates(obs, joint_obs), float("-inf")).max(dim=1).values
+        assert torch.equal(q.gather(1, learner.joint.index(greedy).unsqueeze(1)).squeeze(1), best)
+        state = learner.generator.get_state()
+        expected = learner.counterfactual(q, learner.partner_teams(obs, actions, joint_policy=greedy))
+        learner.generator.set_state(state)
+    captured = {}
+    counterfactual = learner.counterfactual
+    learner.counterfactual = lambda q_now, teams: captured.setdefault("target", counterfactual(q_now, teams))
+    learner.update(batch)
+    assert torch.allclose(captured["target"], expected)
+
+
+def test_discrete_controls_are_the_behavior_mode_and_the_joint_critic(spec, dataset):
+    learner, _ = trained_discrete(spec, dataset)
+    rows = dataset.sample(5, np.random.default_rng(1))
+    for row in range(5):
+        observations = {a: rows.observations[a][row] for a in learner.agents}
+        batch = {a: np.asarray(v)[None] for a, v in observations.items()}
+        obs, joint_obs = learner.encoder.stacked(batch), learner.encoder.joint(batch)
+        with torch.no_grad():
+            mode = learner.bc(obs).argmax(dim=-1)[:, 0].tolist()
+            q = learner.combined(learner.joint_values(learner.q_joint, joint_obs))[0]
+        allowed = learner.candidates(obs, joint_obs)[0]
+        best = max((j for j in range(learner.joint.size) if allowed[j]), key=lambda j: float(q[j]))
+        controls = learner.controls()
+        assert list(controls["vae_mode"].act(observations).values()) == mode
+        assert list(controls["joint_greedy"].act(observations).values()) == learner.joint.table[best].tolist()
+
+
+def trained_discrete(spec, dataset, updates=50, **config):
+    learner = learners.make("cast-bcq", spec, seed=0, **config)
+    rng = np.random.default_rng(0)
+    for _ in range(updates):
+        metrics = learner.update(dataset.sample(64, rng).to_torch())
+    return learner, metrics
+
+
+def test_controls_run_on_the_same_episodes_and_can_be_turned_off(spec, dataset, tmp_path):
+    config = TrainConfig(steps=40, batch_size=32, eval_every=20, eval_episodes=2, final_eval_from=40, final_eval_episodes=3)
+    history = learners.train(learners.make("cast-bcq", spec, seed=0), dataset, config, learner_name="cast-bcq", out_dir=tmp_path / "on")
+    assert [row["eval_episodes"] for row in history] == [2, 3]
+    assert "vae_mode_return_mean" not in history[0] and "joint_greedy_success_rate" in history[1]
+    header = (tmp_path / "on" / "progress.csv").read_text().splitlines()[0].split(",")
+    assert {"vae_mode_return_mean", "joint_greedy_return_mean"} <= set(header)
+    every = TrainConfig(steps=40, batch_size=32, eval_every=20, eval_episodes=2, controls="all")
+    assert all("vae_mode_return_mean" in row for row in learners.train(learners.make("cast-bcq", spec), dataset, every, learner_name="x"))
+    off = TrainConfig(steps=40, batch_size=32, eval_every=20, eval_episodes=2, controls="off")
+    assert not any("vae_mode_return_mean" in row for row in learners.train(learners.make("cast-bcq", spec), dataset, off, learner_name="x"))
+
+
+@pytest.mark.parametrize(
+    "bad",
+    [{"controls": "some"}, {"final_eval_from": 10}, {"eval_episodes": 1.5}, {"steps": 5.5}, {"eval_seed": -1}, {"seed": -1}],
+)
+def test_train_config_refuses_bad_evaluation_settings(bad):
+    with pytest.raises(ValueError):
+        TrainConfig(**bad)
+
+
+def test_evaluation_settings_are_part_of_a_runs_identity(spec, dataset, tmp_path):
+    config = TrainConfig(steps=20, batch_size=32, eval_every=10, eval_episodes=1)
+    learners.train(learners.make("bc", spec), dataset, config, learner_name="bc", out_dir=tmp_path / "run")
+    other = TrainConfig(steps=20, batch_size=32, eval_every=5, eval_episodes=2)
+    with pytest.raises(RunMismatchError, match="eval_every"):
+        learners.train(learners.make("bc", spec), dataset, other, learner_name="bc", out_dir=tmp_path / "run")
+
+
+def test_a_folder_of_the_users_is_never_trained_into(spec, dataset, tmp_path):
+    """Only a missing, empty or run folder is written to; the user's files, temporary ones included, stay as they were."""
+    user = tmp_path / "userdir"
+    user.mkdir()
+    (user / "config.json").write_text('{"my": 1}')
+    (user / ".notes.tmp").write_text("draft")
+    config = TrainConfig(steps=5, batch_size=16, eval_every=5, eval_episodes=1)
+    with pytest.raises(RunMismatchError, match="not a run folder"):
+        learners.train(learners.make("bc", spec), dataset, config, learner_name="bc", out_dir=user)
+    assert (user / "config.json").read_text() == '{"my": 1}' and (user / ".notes.tmp").read_text() == "draft"
+    assert sorted(p.name for p in user.iterdir()) == [".notes.tmp", "config.json"]
+    run = tmp_path / "run"
+    learners.train(learners.make("bc", spec), dataset, config, learner_name="bc", out_dir=run)
+    (run / ".notes.tmp").write_text("mine")  # a run folder's own temporaries are ours; a stranger's file is left alone
+    learners.train(learners.make("bc", spec), dataset, TrainConfig(steps=10, batch_size=16, eval_every=5, eval_episodes=1),
+                   learner_name="bc", out_dir=run)  # fmt: skip
+    assert (run / ".notes.tmp").read_text() == "mine"

@@ -345,8 +345,7 @@ def test_sampled_subteams_with_policy_partners_average_to_the_enumeration():
 
 def test_policy_partners_two_agents_by_hand():
     """N = 2, partners' actions p from their policies, agent i's own action from the data: Q(x, y) = x y + x + 2 y."""
-    learner = cast([1, 1])
-    assert learner.config.partners == "policy"
+    learner = cast([1, 1], partners="policy")
 
     def q(joint_obs, joint_action):
         x, y = joint_action.unbind(-1)
@@ -361,7 +360,7 @@ def test_policy_partners_two_agents_by_hand():
 
 def test_policy_partners_act_as_the_execution_rule(spec, hopper):
     """The partners' actions of Eq. 8 are `act`'s: the best of perturbed VAE samples under Q~^1_j, on o_j alone."""
-    learner, _ = trained("cast-bcq", spec, hopper, updates=30)
+    learner, _ = trained("cast-bcq", spec, hopper, updates=30, partners="policy")
     n, k = len(hopper.agents), learner.config.act_candidates
     rows = [observations(hopper, row) for row in (0, 7)]
     obs = torch.stack([learner.encoder.stacked({a: r[a][None] for a in hopper.agents})[:, 0] for r in rows], dim=1)  # (N, 2, W_o)
@@ -378,8 +377,8 @@ def test_policy_partners_act_as_the_execution_rule(spec, hopper):
 
 def test_partners_and_latent_clip_presets(spec, hopper):
     paper = learners.make("cast-bcq", spec, device="cpu")
-    assert paper.config.partners == "policy" and paper.config.latent_clip == 0.05  # the release's code value
-    for partners in ("policy", "data"):
+    assert paper.config.partners == "joint" and paper.config.latent_clip == 0.05  # the paper's reading; the release's code value
+    for partners in ("joint", "policy", "data"):
         _, metrics = trained("cast-bcq", spec, hopper, updates=20, partners=partners)
         assert all(np.isfinite(float(v)) for v in metrics.values())
     with pytest.raises(ValueError, match="partners must be"):
@@ -560,3 +559,104 @@ def test_every_agent_network_is_one_stacked_module(spec):
     assert learner.vae.encoder.members == n and learner.perturb.net.members == n and learner.q_individual.members == 2 * n
     assert learner.q_joint.members == 2  # one shared pair of joint critics, not one per agent
     assert list(itertools.chain.from_iterable(p.shape[:1] for p in learner.vae.decoder.weights)) == [n, n, n]
+
+
+# --- Eq. 8 with the paper's partners (the joint policy pi(o)), the controls, the release's state input ---------------------
+
+
+def test_joint_partners_two_agents_by_hand():
+    """pi(o) is the joint critic's best candidate joint action; Q(x, y) = x y + x + 2 y, candidates (1, 1), (-1, 3), (2, -2)."""
+    learner = cast([1, 1])
+    assert learner.config.partners == "joint"
+
+    def q(joint_obs, joint_action):
+        x, y = joint_action.unbind(-1)
+        return x * y + x + 2 * y
+
+    options = torch.tensor([[1.0, -1.0, 2.0], [1.0, 3.0, -2.0]]).view(2, 3, 1)  # (N, B kp, W): one row, kp = 3
+    greedy = learner._joint_greedy(q, torch.zeros(3, 4), options, 3)  # values 4, 2, -6
+    assert greedy.view(2).tolist() == [1.0, 1.0]
+    got = learner.counterfactual(q, torch.zeros(1, 4), torch.tensor([3.0, 5.0]).view(2, 1, 1), greedy)[:, 0]
+    # agent_0 (x = 3), partner y = pi_1(o) = 1 or default 0: ((Q(3, 1) - Q(0, 1)) + (Q(3, 0) - Q(0, 0))) / 2 = (6 + 3) / 2
+    # agent_1 (y = 5), partner x = pi_0(o) = 1 or 0: ((Q(1, 5) - Q(1, 0)) + (Q(0, 5) - Q(0, 0))) / 2 = (15 + 10) / 2
+    assert got.tolist() == [4.5, 12.5]
+
+
+def test_joint_partners_three_agents_against_the_definition():
+    learner = cast([1, 2, 1])
+    weights = torch.arange(1.0, 5.0)
+
+    def q(joint_obs, joint_action):
+        return (joint_action * weights).sum(-1) + joint_action.prod(-1) + joint_action[..., 0] * joint_action[..., 3] ** 2
+
+    # two rows, four candidate joint actions each: (N, B kp, W), agent_1 has two action dims (agent_0 and agent_2 pad theirs)
+    generator = torch.Generator().manual_seed(0)
+    options = torch.randn(3, 2 * 4, 2, generator=generator)
+    options[[0, 2], :, 1] = 0.0
+    greedy = learner._joint_greedy(q, torch.zeros(2 * 4, 6), options, 4)
+    joint = learner.actions.joint(options.transpose(0, 1)).view(2, 4, 4)  # (B, kp, sum of dims)
+    for row in range(2):
+        values = [float(q(None, joint[row, c])) for c in range(4)]
+        assert torch.equal(greedy[:, row], options[:, row * 4 + int(np.argmax(values))])
+    actions = torch.tensor([[0.5, 0.0], [1.0, -1.0], [2.0, 0.0]]).view(3, 1, 2)
+    partners = greedy[:, :1]
+    flat = [float(v) for v in learner.actions.joint(partners.transpose(0, 1))[0]]
+    data = [float(v) for v in learner.actions.joint(actions.transpose(0, 1))[0]]
+
+    def by_agent(values):  # joint vector -> per-agent parts, for the definition's loops
+        return [values[0:1], values[1:3], values[3:4]]
+
+    def q_parts(parts):  # None: the agent at its default action, zeros of its width
+        widths = [1, 2, 1]
+        return float(q(None, torch.tensor([v for part, w in zip(parts, widths, strict=True) for v in (part or [0.0] * w)])))
+
+    expected = eq8_by_definition(q_parts, by_agent(data), by_agent(flat), default=None)
+    got = learner.counterfactual(q, torch.zeros(1, 6), actions, partners)[:, 0]
+    assert torch.allclose(got, torch.tensor(expected), atol=1e-5)
+
+
+def test_continuous_controls_decode_at_zero_and_let_the_joint_critic_choose(spec, hopper):
+    learner, _ = trained("cast-bcq", spec, hopper, updates=20)
+    row = observations(hopper, 3)
+    obs = learner.encoder.stacked({a: row[a][None] for a in hopper.agents})
+    with torch.no_grad(), autocast(learner.device, learner.bf16):
+        mode = learner.vae.decode(obs, torch.zeros(len(hopper.agents), 1, learner.latent_dim))[:, 0]
+        k = learner.config.act_candidates
+        rows = obs.expand(-1, k, -1)
+        candidates = learner.perturb(rows, learner.vae.decode(rows, learner.vae.execution_latents))  # (N, k, W)
+        joint_obs = learner.encoder.joint({a: row[a][None] for a in hopper.agents}).expand(k, -1)
+        values = learner._joint_value(learner.q_joint)(joint_obs, learner.actions.joint(candidates.transpose(0, 1)))
+    best = candidates[:, int(values.argmax())]
+    controls = learner.controls()
+    vae_mode, joint_greedy = controls["vae_mode"].act(row), controls["joint_greedy"].act(row)
+    for i, agent in enumerate(hopper.agents):
+        width = len(vae_mode[agent])
+        assert np.allclose(vae_mode[agent], mode[i, :width].numpy()) and np.allclose(joint_greedy[agent], best[i, :width].numpy())
+
+
+def test_a_short_mujoco_run_records_the_controls(spec, hopper, tmp_path):
+    config = TrainConfig(steps=4, batch_size=16, eval_every=2, eval_episodes=1)
+    learner = learners.make("cast-bcq", spec, seed=0, **SMALL["cast-bcq"])
+    learners.train(learner, hopper, config, learner_name="cast-bcq", out_dir=tmp_path, env_id=HOPPER)
+    rows = (tmp_path / "progress.csv").read_text().splitlines()
+    header = rows[0].split(",")
+    assert {"eval_episodes", "vae_mode_return_mean", "joint_greedy_return_mean", "joint_greedy_return_std"} <= set(header)
+    last = dict(zip(header, rows[-1].split(","), strict=True))
+    assert math.isfinite(float(last["vae_mode_return_mean"])) and math.isfinite(float(last["joint_greedy_return_mean"]))
+
+
+@pytest.mark.parametrize("name", ["cast-bcq", "i-bcq", "bcq", "mabcq", "icq-ma"])
+def test_state_observations_read_the_global_state(name, spec, hopper):
+    """observations="state" (the release's CAST-BCQ and MABCQ): every agent's networks read s, so acting needs s, not o_i."""
+    learner, metrics = trained(name, spec, hopper, updates=5, observations="state")
+    assert all(np.isfinite(float(v)) for v in metrics.values())
+    assert learner.encoder.dims == [int(np.prod(spec.state_space.shape))] * len(spec.agents)
+    row = observations(hopper, 5)
+    with pytest.raises(ValueError, match="global state"):
+        learner.act(row)
+    state = hopper.states[5]
+    acted = learner.act(row, state=state)
+    scrambled = learner.act({a: np.zeros_like(v) for a, v in row.items()}, state=state)  # o_i is not read at all
+    assert all(np.array_equal(acted[a], scrambled[a]) for a in spec.agents)
+    with pytest.raises(ValueError, match="observations must be"):
+        learners.make(name, spec, observations="joint", **SMALL[name])

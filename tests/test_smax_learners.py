@@ -284,12 +284,12 @@ def test_counterfactual_by_hand_with_the_dataset_partners():
     # row 0, any agent: subteams {}, {j}, {k}, {j, k} give k = 3, 2, 2, 1 with a_i and 2, 1, 1, 0 with the default:
     #   1.1 * mean(2 - 1, 1 - 0, 1 - 0, 0 - 0) = 0.825
     # row 1, agent 0: partners (0, 1): k = 2, 2, 1, 1 vs 1, 1, 0, 0: 1.1 * mean(1, 1, 0, 0) = 0.55; agent 1 took the default: 0
-    delta = learner.counterfactual(states, learner.partner_teams(None, actions, None))
+    delta = learner.counterfactual(states, learner.partner_teams(states, None, actions, None))
     assert delta.flatten().tolist() == pytest.approx([0.825, 0.55, 0.825, 0.0, 0.825, 0.55])
 
 
 def test_counterfactual_by_hand_with_the_partners_masked_policies():
-    learner = with_and_critic(CastBCQManyDiscrete(tiny_spec(), hidden=(), critic_hidden=(1,), lam=0.9))
+    learner = with_and_critic(CastBCQManyDiscrete(tiny_spec(), hidden=(), critic_hidden=(1,), lam=0.9, partners="policy"))
     with torch.no_grad():  # constant G_i and Q~_i: every action passes the threshold, Q~ prefers 1, 1, 0
         for net in (learner.bc, learner.q_individual):
             net.weights[0].zero_()
@@ -299,12 +299,54 @@ def test_counterfactual_by_hand_with_the_partners_masked_policies():
     available = torch.tensor([[True, True], [True, False], [True, True]]).unsqueeze(1)  # agent 1 may not take action 1
     assert learner.policy_actions(obs, available)[:, 0].tolist() == [1, 0, 0]
     actions = torch.tensor([[1], [1], [1]])
-    teams = learner.partner_teams(obs, actions, available)
+    teams = learner.partner_teams(torch.zeros(1, 1), obs, actions, available)
     assert teams[:, 0].tolist() == [[1, 0, 0], [1, 1, 0], [1, 0, 1]]
     # agent 0 with partners (0, 0): k <= 1 everywhere, 0; agents 1 and 2: 1.1 * mean(1, 0, 1, 0) = 0.55
     # (were agent 1's mask ignored, its policy would be 1 and agent 0's value 0.55)
     delta = learner.counterfactual(torch.zeros(1, 1), teams)
     assert delta[:, 0].tolist() == pytest.approx([0.0, 0.55, 0.55])
+
+
+def test_counterfactual_by_hand_with_the_joint_policy_as_partners():
+    """partners="joint" (the default): the others play pi(s), the joint critic's best of the sampled candidates."""
+    learner = with_and_critic(CastBCQManyDiscrete(tiny_spec(), hidden=(), critic_hidden=(1,), lam=0.9, seed=0))
+    assert learner.config.partners == "joint"
+    with torch.no_grad():  # constant G_i (every available action passes); Q~ prefers 0 everywhere: the policies' joint action is (1, 0, 0)
+        for net in (learner.bc, learner.q_individual):
+            net.weights[0].zero_()
+            net.biases[0].zero_()
+        learner.q_individual.biases[0][:, :, 0] = 1.0
+    obs, states = torch.zeros(3, 1, 2), torch.zeros(1, 1)
+    available = torch.tensor([[False, True], [True, True], [True, False]]).unsqueeze(1)  # agent 0 only 1, agent 2 only 0
+    assert learner.policy_actions(obs, available)[:, 0].tolist() == [1, 0, 0]
+    # candidates (1, x, 0): the best has x = 1 (k = 2, value 1.1), drawn with probability 1 - 2^-10
+    assert learner.joint_policy(states, obs, available)[:, 0].tolist() == [1, 1, 0]
+    teams = learner.partner_teams(states, obs, torch.tensor([[1], [1], [1]]), available)
+    assert teams[:, 0].tolist() == [[1, 1, 0], [1, 1, 0], [1, 1, 1]]
+    # agents 0 and 1: the other two (1, 0) or masked: k = 2, 1, 2, 1 against 1, 0, 1, 0: 1.1 * mean(1, 0, 1, 0) = 0.55
+    # agent 2: partners (1, 1): k = 3, 2, 2, 1 against 2, 1, 1, 0: 1.1 * mean(1, 1, 1, 0) = 0.825
+    assert learner.counterfactual(states, teams)[:, 0].tolist() == pytest.approx([0.55, 0.55, 0.825])
+
+
+def test_the_joint_policy_of_ten_agents_is_the_critics_best_candidate():
+    """Against the definition: pi(s) is the best under Q_lam(s, .) of the policies' joint action and the K drawn ones."""
+    learner = CastBCQManyDiscrete(tiny_spec(10, 5), seed=3, partner_candidates=7)
+    rows = 6
+    obs, states = torch.randn(10, rows, 2), torch.randn(rows, 1)
+    available = torch.rand(10, rows, 5) < 0.6
+    available[:, :, 0] = True  # the default is always available
+    draws = torch.Generator().manual_seed(11)
+    got = learner.joint_policy(states, obs, available, draws)
+    logits, allowed = learner._allowed(obs, available)
+    probs = torch.softmax(logits.masked_fill(~allowed, float("-inf")), dim=-1).reshape(10 * rows, -1)
+    drawn = torch.multinomial(probs, 7, replacement=True, generator=torch.Generator().manual_seed(11)).view(10, rows, 7)
+    own = learner.policy_actions(obs, available)
+    with torch.no_grad():
+        for row in range(rows):
+            candidates = [own[:, row]] + [drawn[:, row, c] for c in range(7)]
+            values = [float(learner.combined(learner.q_joint(states[row : row + 1], c.view(1, 1, 10)))) for c in candidates]
+            assert got[:, row].tolist() == candidates[int(np.argmax(values))].tolist()
+            assert all(bool(allowed[i, row, got[i, row]]) for i in range(10))
 
 
 # --- MABCQ: I-BCQ with reweighted TD errors ---------------------------------------------------------------------------------

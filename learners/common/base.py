@@ -6,9 +6,11 @@ A third-party learner need not use this; it only has to offer the same methods
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import os
 import warnings
+from collections.abc import Mapping
 from dataclasses import asdict
 from typing import Any
 
@@ -24,25 +26,57 @@ def pick_device(requested: str) -> torch.device:
     return torch.device(requested)
 
 
+OBSERVATIONS = ("own", "state")  # what each agent's networks read: its own o_i, or the global state (the release's CAST-BCQ)
+
+
 def setup_continuous(learner: Any, spec: Any, seed: int, cfg: Any) -> torch.Generator:
     """What every continuous-action learner sets up first: spec, device, precision, generators, encoders.
 
     Returns the generator for network initialisation; `learner.generator` (on the
-    device, saved in checkpoints) drives the sampling during training.
+    device, saved in checkpoints) drives the sampling during training. With
+    ``cfg.observations == "state"`` every agent's networks read the global state
+    instead of its own observation (`network_inputs`, `acting_inputs`), as the
+    release's CAST-BCQ and MABCQ scripts do; execution then needs the state.
     """
     import numpy as np
 
     from learners.common.encoding import BoxActions, ObservationEncoder
     from learners.common.precision import resolve_bf16
 
+    if cfg.observations not in OBSERVATIONS:
+        raise ValueError(f"observations must be one of {', '.join(map(repr, OBSERVATIONS))}, got {cfg.observations!r}")
     learner.spec, learner.agents = spec, list(spec.agents)
     learner.device = pick_device(cfg.device)
     learner.bf16 = resolve_bf16(cfg.bf16, learner.device)
     init_seed, sample_seed = np.random.SeedSequence(seed).generate_state(2)
     learner.generator = torch.Generator(device=learner.device).manual_seed(int(sample_seed))
-    learner.encoder = ObservationEncoder(learner.agents, spec.observation_spaces, learner.device)
+    if cfg.observations == "state":
+        if spec.state_space is None:
+            raise ValueError("observations='state' needs a dataset with a global state")
+        learner.decentralized = False
+    read = spec.observation_spaces if cfg.observations == "own" else {a: spec.state_space for a in learner.agents}
+    learner.encoder = ObservationEncoder(learner.agents, read, learner.device)
     learner.actions = BoxActions(learner.agents, spec.action_spaces, learner.device)
     return torch.Generator().manual_seed(int(init_seed))
+
+
+def network_inputs(batch: Any, observations: str) -> Any:
+    """The batch as the networks read it: with observations="state", every agent's o_i (and o'_i) is the global state."""
+    if observations == "own":
+        return batch
+    agents = list(batch.observations)
+    return dataclasses.replace(
+        batch, observations={a: batch.states for a in agents}, next_observations={a: batch.next_states for a in agents}
+    )
+
+
+def acting_inputs(observations: Mapping[str, Any], state: Any, source: str) -> Mapping[str, Any]:
+    """What an agent's networks read at execution: its own observation, or (observations="state") the global state."""
+    if source == "own":
+        return observations
+    if state is None:
+        raise ValueError("this learner reads the global state (observations='state'): call act(observations, state=env.state())")
+    return {agent: state for agent in observations}
 
 
 class TorchLearner:

@@ -1,21 +1,35 @@
-"""Runs any learner (anything with `act(observations)`) in its PettingZoo environment."""
+"""Runs any learner (anything with `act(observations)`) in its PettingZoo environment.
+
+A learner may offer `controls()`: named policies made from its own parts (CAST-BCQ's
+`vae_mode` and `joint_greedy`), evaluated on the same episodes as the learner itself
+so that their difference is the policies' and not the seeds'.
+"""
 
 from __future__ import annotations
 
+import inspect
 import os
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 
 from ma_offline_envs import make_parallel_env  # importing ma_offline_envs registers the environments
-from ma_offline_envs.data.create import act_with_action_masks
+
+
+@dataclass(frozen=True)
+class Control:
+    """A policy made of a learner's parts, for `evaluate(..., controls=...)`; `act` as a learner's."""
+
+    act: Callable[..., dict[str, Any]]
 
 
 @dataclass(frozen=True)
 class EvalResult:
     returns: list[float]
     successes: list[bool] = field(default_factory=list)  # empty if the env reports no "is_success"
+    controls: dict[str, EvalResult] = field(default_factory=dict)  # the learner's controls, on the same episodes
 
     @property
     def mean(self) -> float:
@@ -39,6 +53,7 @@ def evaluate(
     *,
     record: str | os.PathLike | None = None,
     record_options: dict[str, Any] | None = None,
+    controls: Mapping[str, Any] | None = None,
 ) -> EvalResult:
     """`episodes` episodes with reset seeds seed, seed + 1, ...; team return and success per episode.
 
@@ -50,12 +65,53 @@ def evaluate(
     `record_options`: `fps` (default the environment's render_fps),
     `every` (keep every K-th frame), `label` (text written into the frames),
     and for MuJoCo `camera` (default the tracking camera), `width`, `height`
-    and `shadows` (see `ma_offline_envs.video`).
+    and `shadows` (see `ma_offline_envs.video`). A policy whose `act` takes `state` gets
+    the environment's global state (`env.state()`) too: centralized controls, and learners
+    whose networks read the state (``observations="state"``).
+    `controls`: named policies run on the same seeds after the policy (never recorded);
+    their results are the returned result's `controls`.
     """
     if episodes < 1:
         raise ValueError(f"episodes must be positive, got {episodes}")
     env = make_parallel_env(env_id, **(env_kwargs or {}))
-    act = act_with_action_masks(policy)
+    try:
+        result = _episodes(policy, env, env_id, env_kwargs, episodes, seed, record, record_options)
+        others = {name: _episodes(control, env, env_id, env_kwargs, episodes, seed) for name, control in (controls or {}).items()}
+    finally:
+        env.close()
+    return EvalResult(result.returns, result.successes, others)
+
+
+def _acting(policy: Any) -> Callable[[dict, Mapping[str, Mapping[str, Any]], Any], dict]:
+    """(observations, infos, env) -> actions: `policy.act`, given the infos' action masks and the global state where it takes them."""
+    try:
+        parameters = inspect.signature(policy.act).parameters
+    except (TypeError, ValueError):  # no introspectable signature
+        parameters = {}
+    takes_masks, takes_state = "action_masks" in parameters, "state" in parameters
+
+    def act(observations: dict, infos: Mapping[str, Mapping[str, Any]], env: Any) -> dict:
+        extra: dict[str, Any] = {}
+        if takes_masks:
+            extra["action_masks"] = {agent: info["action_mask"] for agent, info in infos.items() if "action_mask" in info} or None
+        if takes_state:
+            extra["state"] = env.state()
+        return policy.act(observations, **extra)
+
+    return act
+
+
+def _episodes(
+    policy: Any,
+    env: Any,
+    env_id: str,
+    env_kwargs: dict | None,
+    episodes: int,
+    seed: int,
+    record: str | os.PathLike | None = None,
+    record_options: dict[str, Any] | None = None,
+) -> EvalResult:
+    act = _acting(policy)
     returns, successes = [], []
     reports_success = False
     for k in range(episodes):
@@ -67,7 +123,7 @@ def evaluate(
                 recorder.capture(force=True)
             total, success = 0.0, False
             while episode_env.agents:
-                actions = act(observations, infos)
+                actions = act(observations, infos, episode_env)
                 observations, rewards, _, _, infos = episode_env.step(actions)
                 if recorder is not None:
                     recorder.capture()
@@ -80,7 +136,6 @@ def evaluate(
                 recorder.close()
         returns.append(total)
         successes.append(success)
-    env.close()
     return EvalResult(returns, successes if reports_success else [])
 
 
@@ -100,7 +155,7 @@ class _Recorder:
         self.env = make_parallel_env(env_id, **{**(env_kwargs or {}), "render_mode": "rgb_array"}) if self._own else env
         view = {key: options[key] for key in ("camera", "width", "height", "shadows") if key in options}
         self._frame, self._release = frame_source(self.env, **view)
-        self._video = VideoWriter(path, options.get("fps") or render_fps(self.env))
+        self._video = VideoWriter(path, options.get("fps") or render_fps(self.env, self.every))
 
     def capture(self, force: bool = False) -> None:
         if not force:

@@ -7,16 +7,25 @@ atomically after every evaluation.
 
 A run folder knows what it is: its checkpoint records the run's identity
 (learner, hyperparameters, dataset ID and sha256, dataset seed, training seed,
-batch size) and its target step count, and a resume proceeds only when they
-match; a larger `steps` extends the run (and says so), a smaller one is an
-error. One process at a time trains in a folder (a lock the kernel releases
-when the process dies).
+batch size, evaluation settings) and its target step count, and a resume
+proceeds only when they match; a larger `steps` extends the run (and says so),
+a smaller one is an error. One process at a time trains in a folder (a lock the
+kernel releases when the process dies). A folder is trained into only if it is
+missing, empty, or already a run folder (it holds `RUN_MARKER`): the user's
+other files are never overwritten, nor their temporary files removed.
+
+Evaluations: every `eval_every` updates over `eval_episodes` episodes, from
+`final_eval_from` on over `final_eval_episodes`; the learner's controls (its
+`controls()`, if it has one) on the same episodes, at the final evaluations
+(`controls="final"`: from `final_eval_from` on, else the last), at every one
+("all") or never ("off"), as the columns `<control>_return_mean`, ...
 """
 
 from __future__ import annotations
 
 import contextlib
 import csv
+import glob
 import json
 import os
 import sys
@@ -28,7 +37,7 @@ from typing import Any
 import numpy as np
 
 from learners.common.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
-from learners.common.evaluation import evaluate
+from learners.common.evaluation import EvalResult, evaluate
 from ma_offline_envs import MultiAgentDataset
 from ma_offline_envs.data.files import atomic_path, write_atomic
 from ma_offline_envs.data.locks import try_lock
@@ -36,6 +45,9 @@ from ma_offline_envs.data.locks import try_lock
 CHECKPOINT = "checkpoint.pt"
 PROGRESS = "progress.csv"
 LOCK = ".lock"
+RUN_MARKER = ".ma_offline_run"  # names a folder as a run folder of this package
+WRITTEN = (CHECKPOINT, PROGRESS, "config.json")  # the files whose temporaries a killed writer may leave
+CONTROLS = ("final", "all", "off")
 NOT_IDENTITY = ("device", "resolved_device")  # where a run computes, not what it computes
 
 
@@ -51,11 +63,38 @@ class TrainConfig:
     eval_episodes: int = 10
     eval_seed: int = 10_000  # evaluation episodes reset with eval_seed, eval_seed + 1, ...
     seed: int = 0  # the batch sampler's seed (the learner has its own)
+    final_eval_from: int | None = None  # from this update on, evaluations run final_eval_episodes episodes
+    final_eval_episodes: int | None = None
+    controls: str = "final"  # the learner's controls: "final" evaluations, "all" or "off"
 
     def __post_init__(self) -> None:
-        for name in ("steps", "batch_size", "eval_every", "eval_episodes"):
-            if getattr(self, name) < 1:
-                raise ValueError(f"{name} must be positive, got {getattr(self, name)}")
+        for name in ("steps", "batch_size", "eval_every", "eval_episodes", "final_eval_from", "final_eval_episodes"):
+            value = getattr(self, name)
+            if value is not None and (isinstance(value, bool) or not isinstance(value, int) or value < 1):
+                raise ValueError(f"{name} must be a positive integer, got {value!r}")
+        if isinstance(self.eval_seed, bool) or not isinstance(self.eval_seed, int) or self.eval_seed < 0:
+            raise ValueError(f"eval_seed must be a non-negative integer, got {self.eval_seed!r}")
+        if isinstance(self.seed, bool) or not isinstance(self.seed, int) or self.seed < 0:
+            raise ValueError(f"seed must be a non-negative integer, got {self.seed!r}")
+        if (self.final_eval_from is None) != (self.final_eval_episodes is None):
+            raise ValueError("final_eval_from and final_eval_episodes go together: give both or neither")
+        if self.controls not in CONTROLS:
+            raise ValueError(f"controls must be one of {', '.join(CONTROLS)}, got {self.controls!r}")
+
+    def is_final(self, step: int) -> bool:
+        """Whether the evaluation at `step` is one of the final ones (from final_eval_from on, else the last)."""
+        return step >= self.final_eval_from if self.final_eval_from is not None else step == self.steps
+
+    def episodes_at(self, step: int) -> int:
+        return self.final_eval_episodes if self.final_eval_from is not None and step >= self.final_eval_from else self.eval_episodes
+
+    def controls_at(self, step: int) -> bool:
+        return self.controls == "all" or (self.controls == "final" and self.is_final(step))
+
+    def evaluation_settings(self) -> dict[str, Any]:
+        """What the recorded evaluations depend on: part of a run's identity."""
+        names = ("eval_every", "eval_episodes", "eval_seed", "final_eval_from", "final_eval_episodes", "controls")
+        return {name: getattr(self, name) for name in names}
 
 
 def learner_config(learner: Any, run_config: dict[str, Any] | None = None) -> dict[str, Any] | None:
@@ -95,6 +134,7 @@ def run_identity(learner: Any, dataset: MultiAgentDataset, config: TrainConfig, 
                 "dataset_seed": ours.get("recipe", {}).get("seed"),
                 "seed": config.seed,
                 "batch_size": config.batch_size,
+                "evaluation": config.evaluation_settings(),
             },
             default=str,
         )
@@ -130,13 +170,23 @@ def _resume_state(path: Path, learner_name: str, identity: dict, steps: int) -> 
 
 @contextlib.contextmanager
 def run_folder(out: Path) -> Iterator[None]:
-    """Hold the run folder's lock for the block, then remove temporary files a killed writer may have left there."""
+    """Hold the run folder's lock for the block, then remove temporary files a killed writer of ours may have left there.
+
+    Only a missing or empty folder, or one that `RUN_MARKER` names a run folder, is written to.
+    """
+    if out.is_symlink() or (out.exists() and not out.is_dir()):
+        raise RunMismatchError(f"{out} is not a folder (a link or a file); pass another --out")
+    if out.is_dir() and not (out / RUN_MARKER).is_file() and any(out.iterdir()):
+        raise RunMismatchError(f"{out} is not empty and is not a run folder of ma-offline; pass a new or empty --out")
     out.mkdir(parents=True, exist_ok=True)
     with try_lock(out / LOCK) as held:
         if not held:
             raise RunMismatchError(f"{out} is in use by another training process; wait for it or pass another --out")
-        for leftover in out.glob(".*.tmp"):
-            leftover.unlink(missing_ok=True)
+        if not (out / RUN_MARKER).is_file():
+            write_atomic(out / RUN_MARKER, json.dumps({"package": "ma-offline-envs", "kind": "training run"}) + "\n")
+        for name in WRITTEN:
+            for leftover in out.glob(f".{glob.escape(name)}.*.tmp"):
+                leftover.unlink(missing_ok=True)
         yield
 
 
@@ -226,9 +276,13 @@ def _train(
         if bar is not None:
             bar.advance(bar.task_ids[0])
         if step % config.eval_every == 0 or step == config.steps:
-            result = evaluate(learner, env_id, config.eval_episodes, seed=config.eval_seed, env_kwargs=env_kwargs)
+            episodes = config.episodes_at(step)
+            controls = learner.controls() if config.controls_at(step) and hasattr(learner, "controls") else None
+            result = evaluate(learner, env_id, episodes, seed=config.eval_seed, env_kwargs=env_kwargs, controls=controls)
             losses = {key: float(value) for key, value in metrics.items()}  # the only host sync of the update's numbers
-            row = {"step": step, "return_mean": result.mean, "return_std": result.std, "success_rate": result.success_rate, **losses}
+            row = {"step": step, "eval_episodes": episodes, **_scores("", result), **losses}
+            for name, control in result.controls.items():
+                row.update(_scores(f"{name}_", control))
             history.append(row)
             if writer is not None:
                 for key, value in row.items():
@@ -250,6 +304,10 @@ def _train(
     if writer is not None:
         writer.close()
     return history
+
+
+def _scores(prefix: str, result: EvalResult) -> dict[str, float]:
+    return {f"{prefix}return_mean": result.mean, f"{prefix}return_std": result.std, f"{prefix}success_rate": result.success_rate}
 
 
 def _progress_bar(total: int, completed: int, label: str):
