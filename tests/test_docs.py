@@ -140,3 +140,11 @@ def test_site_builds_strictly(tmp_path):
     assert build.returncode == 0, build.stderr[-3000:]
     assert (tmp_path / "site" / "repo" / "learners" / "CONTRACT" / "index.html").is_file()
     assert "ma-offline train" in (tmp_path / "site" / "cli" / "index.html").read_text()
+
+
+def test_readme_links_lead_to_files():
+    """The README is mostly links into the site: each relative link names a file or folder of the repository."""
+    readme = (ROOT / "README.md").read_text()
+    targets = [t.partition("#")[0] for t in re.findall(r"\]\(([^)\s]+)\)", readme) if not re.match(r"^[a-z]+:|#", t)]
+    assert targets
+    assert [t for t in targets if not (ROOT / t).exists()] == []
