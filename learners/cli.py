@@ -14,6 +14,8 @@ from rich.markdown import Markdown
 from rich.markup import escape
 from rich.table import Table
 
+from ma_offline_envs.envs import parse_env_kwargs  # one KEY=VALUE rule for `create` and `import-vault`
+
 console = Console()
 
 
@@ -332,20 +334,6 @@ def register_commands(app: typer.Typer) -> None:
 CONFIG_FILE_KEYS = {"preset", "train", "hyperparameters"}
 # written into config.json by a run; ignored when read back
 RUN_RECORD_KEYS = {"learner", "dataset", "learner_config", "run_identity", "extended_from_steps", "label"}
-
-
-def parse_env_kwargs(pairs: list[str]) -> dict:
-    """KEY=VALUE strings as keyword arguments; VALUE is JSON where it parses (7, [0, 1], true), else the string."""
-    kwargs = {}
-    for pair in pairs:
-        key, sep, value = pair.partition("=")
-        if not sep or not key.isidentifier():
-            raise ValueError(f"--env-kwarg takes KEY=VALUE, got {pair!r}")
-        try:
-            kwargs[key] = json.loads(value)
-        except json.JSONDecodeError:
-            kwargs[key] = value
-    return kwargs
 
 
 def default_run_dir(learner: str, dataset_id: str, seed: int, settings: dict) -> Path:

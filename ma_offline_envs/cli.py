@@ -254,12 +254,11 @@ def import_vault_command(
     force: Annotated[bool, typer.Option(help="Replace a dataset of that ID.")] = False,
 ) -> None:
     """Import a dataset of an OG-MARL Flashbax vault (extra 'vault'), checked against our environment's spaces."""
-    from learners.cli import parse_env_kwargs  # the same KEY=VALUE rule as `ma-offline create`
+    from ma_offline_envs.data.storage import read_metadata
     from ma_offline_envs.data.vault import import_vault
+    from ma_offline_envs.envs import parse_env_kwargs
 
     kwargs = parse_env_kwargs(env_kwarg or [])
-    from ma_offline_envs.data.storage import read_metadata
-
     import_vault(path, uid, env, kwargs, dataset_id=dataset_id, team_reward=team_reward, root=root, overwrite=force)
     metadata = read_metadata(dataset_id, root)
     vault = metadata["ma_offline_envs"]["recipe"]["params"]["vault"]

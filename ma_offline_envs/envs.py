@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import functools
+import json
 import os
 from typing import Any
 
@@ -79,6 +80,20 @@ def make_parallel_env(env_id: str, **kwargs: Any) -> Any:
         return factory(**kwargs)
     except TypeError as err:  # an argument the environment does not take (--env-kwarg nosuch=1)
         raise ValueError(f"cannot make {env_id} with the arguments {kwargs}: {err}") from None
+
+
+def parse_env_kwargs(pairs: list[str]) -> dict:
+    """The CLI's --env-kwarg KEY=VALUE strings as keyword arguments; VALUE is JSON where it parses (7, [0, 1], true), else the string."""
+    kwargs = {}
+    for pair in pairs:
+        key, sep, value = pair.partition("=")
+        if not sep or not key.isidentifier():
+            raise ValueError(f"--env-kwarg takes KEY=VALUE, got {pair!r}")
+        try:
+            kwargs[key] = json.loads(value)
+        except json.JSONDecodeError:
+            kwargs[key] = value
+    return kwargs
 
 
 def default_action(env: Any, agent: str) -> Any:
