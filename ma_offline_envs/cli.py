@@ -264,7 +264,8 @@ def import_vault_command(
     vault = metadata["ma_offline_envs"]["recipe"]["params"]["vault"]
     console.print(
         f"[green]imported[/] {dataset_id}: {vault['episodes']} episodes, {metadata['total_steps']} transitions "
-        f"({vault['trailing_steps_dropped']} steps of a cut-off last episode dropped; team reward: {vault['team_reward']})"
+        f"({vault['trailing_steps_dropped']} steps of a cut-off last episode dropped; team reward: {vault['team_reward']})",
+        soft_wrap=True,
     )
 
 
@@ -290,7 +291,8 @@ def export_vault_command(
     folder = export_vault(dataset_id, out_dir, **names, exact=exact, root=root, overwrite=force)
     console.print(
         f"[green]wrote[/] {folder}; OG-MARL reads it with Vault(vault_name={str(folder.parent.relative_to(out_dir))!r}, "
-        f"vault_uid={folder.name!r}, rel_dir={str(out_dir)!r})"
+        f"vault_uid={folder.name!r}, rel_dir={str(out_dir)!r})",
+        soft_wrap=True,
     )
 
 

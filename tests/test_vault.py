@@ -342,10 +342,12 @@ def assert_same_dataset(back, dataset):
     assert back.default_actions.keys() == dataset.default_actions.keys()
 
 
-def test_round_trip_grid_world_bit_for_bit_in_og_marl_layout(fbx, tmp_path):
+def test_round_trip_grid_world_bit_for_bit_in_og_marl_layout(fbx, tmp_path, monkeypatch):
     from flashbax.vault import Vault
 
+    monkeypatch.setattr(vault, "EXPORT_CHUNK", 3)  # several appending writes
     dataset = ma_offline_envs.create_dataset("mine/grid-v0", GRID, episodes=8, seed=4, root=tmp_path / "d", progress=False)
+    assert dataset.num_transitions > 2 * 3
     folder = export_vault("mine/grid-v0", tmp_path / "vaults", root=tmp_path / "d")
     assert folder == tmp_path / "vaults" / "ma_offline_envs" / "cliff_nav-v0" / "cliff_nav-v0.vlt" / "grid-v0"
     # OG-MARL's loader (replay_buffers.FlashbaxReplayBuffer.populate_from_vault) opens it by these names

@@ -75,8 +75,8 @@ def unknown(dataset_id: str, root: PathLike | None = None) -> UnknownDatasetErro
     return UnknownDatasetError(f"unknown dataset {dataset_id!r}.{hint} Known datasets: {', '.join(DATASETS)} (`ma-offline list`).")
 
 
-def _rich_progress(total: int, label: str) -> tuple[Callable[[], None], Callable[[], None]]:
-    """(advance, close) of a rich progress bar on stderr."""
+def _rich_progress(total: int, label: str, *, transient: bool = False) -> tuple[Callable[[], None], Callable[[], None]]:
+    """(advance, close) of a rich progress bar on stderr; a `transient` one is erased when closed."""
     from rich.console import Console
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 
@@ -87,7 +87,7 @@ def _rich_progress(total: int, label: str) -> tuple[Callable[[], None], Callable
         TimeElapsedColumn(),
         TimeRemainingColumn(),
         console=Console(stderr=True),
-        transient=False,
+        transient=transient,
     )
     bar.start()
     task = bar.add_task(label, total=total)

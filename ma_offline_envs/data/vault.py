@@ -54,6 +54,7 @@ OG_MARL_MAMUJOCO_ENV = "gymnasium_mamujoco"  # OG-MARL's environment folder of t
 TEAM_REWARD_RULES = ("sum", "mean")
 METADATA_KEY = storage.METADATA_KEY  # our part of an exported vault's metadata: what the vault format itself cannot hold
 PLAIN_NAME = re.compile(r"[A-Za-z0-9_][A-Za-z0-9_.-]*")  # a vault folder name: no separators, no '..', not hidden
+EXPORT_CHUNK = 100_000  # steps per vault write: the progress bar's step
 REQUIRED_LEAVES = ("observations", "actions", "rewards", "terminals", "truncations")
 
 
@@ -283,7 +284,8 @@ def import_vault(
     agents = list(env.possible_agents)
     observation_spaces = [env.observation_space(a) for a in agents]
     action_spaces = [env.action_space(a) for a in agents]
-    advance, close = _rich_progress(4, f"importing {Path(path).name}/{uid}") if progress else (lambda: None, lambda: None)
+    # transient: an error is then the only line left
+    advance, close = _rich_progress(4, f"importing {Path(path).name}/{uid}", transient=True) if progress else (lambda: None, lambda: None)
     try:
         arrays, vault_metadata = read_vault(path, uid)
         advance()
@@ -444,6 +446,7 @@ def export_vault(
     exact: bool = False,
     root: str | os.PathLike | None = None,
     overwrite: bool = False,
+    progress: bool = True,
 ) -> Path:
     """Write `dataset` (an ID or a loaded dataset) as an OG-MARL vault under `out_dir`; returns the uid folder.
 
@@ -481,10 +484,15 @@ def export_vault(
     }
     staging = final.with_name(f".{final.name}.{os.getpid()}.{uuid.uuid4().hex[:8]}.staging")
     storage.inside_root(staging, out)
+    from ma_offline_envs.data.api import _rich_progress
+
+    steps = dataset.num_transitions
+    chunks = range(0, steps, EXPORT_CHUNK)
+    label = f"exporting {dataset.dataset_id}"
+    advance, close = _rich_progress(len(chunks), label, transient=True) if progress else (lambda: None, lambda: None)
     try:
         from flashbax.buffers.trajectory_buffer import TrajectoryBufferState
 
-        steps = dataset.num_transitions
         with _jax_x64(exact), contextlib.redirect_stdout(io.StringIO()):  # Flashbax prints where it made the vault
             vault = vault_class(
                 vault_name="/".join(names[:3]),
@@ -494,7 +502,10 @@ def export_vault(
                 metadata=metadata,
             )
             state = TrajectoryBufferState(experience=experience, current_index=np.asarray(steps), is_full=np.asarray(False))
-            written = vault.write(state, source_interval=(0, steps))
+            written = 0
+            for start in chunks:  # each write appends at the vault's index
+                written += vault.write(state, source_interval=(start, min(start + EXPORT_CHUNK, steps)))
+                advance()
         if written != steps:
             raise VaultError(f"Flashbax wrote {written} of {steps} steps")
         retired = staging.with_suffix(".retired")
@@ -503,6 +514,7 @@ def export_vault(
         os.replace(staging, final)
         shutil.rmtree(retired, ignore_errors=True)
     finally:
+        close()
         if staging.exists():
             shutil.rmtree(storage.inside_root(staging, out), ignore_errors=True)
     return final
