@@ -300,6 +300,12 @@ def test_nonzero_observation_padding_and_forbidden_actions_are_refused(fbx, hopp
         import_vault(bad, "Bad", GRID, dataset_id="og/bad-v0", root=tmp_path, progress=False)
 
 
+def test_a_recipe_id_is_refused(cheetah_vault, tmp_path):
+    path, _, _ = cheetah_vault
+    with pytest.raises(ma_offline_envs.DatasetError, match="the recipe .* builds"):
+        vault.import_vault(path, "Replay", CHEETAH, {"max_cycles": 20}, dataset_id="cliffnav/random-v0", root=tmp_path, progress=False)
+
+
 def test_cli_imports_and_lists_the_uids_of_a_vault(cheetah_vault, tmp_path):
     path, _, _ = cheetah_vault
     runner = CliRunner()

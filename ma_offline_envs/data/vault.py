@@ -270,12 +270,13 @@ def import_vault(
     """
     from ma_offline_envs.data.api import _rich_progress
     from ma_offline_envs.data.collect import has_state, joint_state_space
-    from ma_offline_envs.data.create import _default_actions, _gymnasium_view
+    from ma_offline_envs.data.create import _default_actions, _gymnasium_view, _refuse_recipe_id
     from ma_offline_envs.envs import make_parallel_env
 
     _vault_class()  # before anything else: without the extra, say so and nothing more
     check_uid(path, uid)
     storage.validate_dataset_id(dataset_id)
+    _refuse_recipe_id(dataset_id)  # a recipe's ID would make its users load OG-MARL's data instead
     if storage.dataset_dir(dataset_id, root).exists() and not overwrite:
         raise DatasetError(f"{dataset_id} exists already at {storage.dataset_dir(dataset_id, root)}; pass overwrite=True (CLI: --force)")
     storage.ensure_writable(root)
