@@ -368,6 +368,7 @@ def test_round_trip_grid_world_bit_for_bit_in_og_marl_layout(fbx, tmp_path, monk
         dataset.num_transitions,
         2,
     )
+    assert experience["infos"]["legals"].shape == (1, dataset.num_transitions, 2, 3) and (experience["infos"]["legals"] == 1).all()
     back = import_vault(folder.parent, "grid-v0", GRID, dataset_id="mine/grid-back-v0", root=tmp_path / "d", progress=False)
     assert_same_dataset(back, dataset)
     with pytest.raises(VaultError, match="exists already"):

@@ -323,6 +323,8 @@ def import_vault(
         advance()
         ours = vault_metadata.get(METADATA_KEY) if isinstance(vault_metadata.get(METADATA_KEY), dict) else {}
         finals = _exported_finals(ours, agents, len(ends))
+        if finals is not None and finals.get("legals_allow_everything"):
+            masks = None  # export_vault's all-ones legals for a dataset without masks
         episodes, short_dropped = [], 0
         for index, (last, ended) in enumerate(zip(ends, terminated, strict=True)):
             first = 0 if index == 0 else int(ends[index - 1]) + 1
@@ -550,8 +552,11 @@ def _vault_arrays(dataset: MultiAgentDataset, exact: bool) -> tuple[dict[str, An
         actions = padded(dataset.actions, wide([dataset.actions[a].dtype for a in agents]))
     reward_dtype, state_dtype = wide([dataset.rewards.dtype]), wide([dataset.states.dtype])
     infos = {"state": dataset.states.reshape(len(dataset.states), -1).astype(state_dtype)}
-    if dataset.action_masks is not None:
-        infos["legals"] = padded(dataset.action_masks, np.dtype(np.float32))  # OG-MARL's SMAC legals are float32
+    masks = dataset.action_masks
+    if masks is None and discrete:  # OG-MARL's discrete learners read legals: without masks, every action is legal
+        masks = {a: np.ones((dataset.num_transitions, dataset.action_spaces[a].n), bool) for a in agents}
+    if masks is not None:
+        infos["legals"] = padded(masks, np.dtype(np.float32))  # OG-MARL's SMAC legals are float32
 
     def per_agent(flags: np.ndarray, dtype: Any) -> np.ndarray:
         return np.repeat(flags.astype(dtype)[:, None], len(agents), axis=1)
@@ -573,5 +578,6 @@ def _vault_arrays(dataset: MultiAgentDataset, exact: bool) -> tuple[dict[str, An
         else [{a: dataset.next_action_masks[a][row].tolist() for a in agents} for row in lasts],
         "seeds": dataset.episode_seeds,
         "behavior": dataset.episode_behavior,
+        "legals_allow_everything": dataset.action_masks is None and discrete,  # legals made for OG-MARL, no masks of ours
     }
     return experience, finals
