@@ -337,8 +337,7 @@ def import_vault(
             final_row = stop - 1 if finals is None and ended else stop  # repeat the last row of a terminated episode
             rows = slice(first, stop)
             kept = None if finals is None else {key: finals[key][index] for key in ("observations", "states", "action_masks")}
-            length = stop - first
-            ends_flags = np.zeros(length, dtype=bool)
+            before_last = np.zeros(stop - first - 1, dtype=bool)
             episodes.append(
                 Episode(
                     index=len(episodes),
@@ -350,8 +349,8 @@ def import_vault(
                     },
                     actions={a: v[rows] for a, v in zip(agents, actions, strict=True)},
                     rewards=rewards[rows],
-                    terminations=np.concatenate([ends_flags[:-1], [bool(ended)]]),
-                    truncations=np.concatenate([ends_flags[:-1], [not ended]]),
+                    terminations=np.append(before_last, bool(ended)),
+                    truncations=np.append(before_last, not ended),
                     states=_with_final(states, rows, final_row, kept and kept["states"]),
                     action_masks=None
                     if masks is None
