@@ -10,7 +10,6 @@ from typing import Annotated, Any, Optional
 
 import typer
 from rich.console import Console
-from rich.markdown import Markdown
 from rich.markup import escape
 from rich.table import Table
 
@@ -97,6 +96,10 @@ def register_commands(app: typer.Typer) -> None:
             raise typer.Exit(1) from None
         run_config = {"preset": settings["preset"], "hyperparameters": settings["hyperparameters"]}
         out = out if out is not None else default_run_dir(learner, dataset.dataset_id, seed, settings)
+        from learners.common.training import CHECKPOINT
+
+        if resume and (out / CHECKPOINT).exists():
+            console.print(f"resuming {out} from its checkpoint{logged_step(out)} (--no-resume starts it over)")
         history = learners.train(
             model, dataset, config, learner_name=learner, out_dir=out, resume=resume, progress=True, run_config=run_config
         )
@@ -117,6 +120,14 @@ def register_commands(app: typer.Typer) -> None:
             typer.Option(help="Environment argument as KEY=VALUE (VALUE read as JSON if it parses); repeat."),
         ] = None,
         seed: Annotated[int, typer.Option(help="Recording seed (the same seed gives the same bytes).")] = 0,
+        default_action: Annotated[
+            Optional[list[str]],  # noqa: UP045
+            typer.Option(help="An agent's 'do nothing' action as AGENT=VALUE (JSON: 0, [0.0, 0.0]); '*=VALUE' for every agent; repeat."),
+        ] = None,
+        team_reward: Annotated[
+            Optional[str],  # noqa: UP045
+            typer.Option(help="Team reward from unequal agent rewards: 'sum', 'mean' or an agent's name (each agent's is kept too)."),
+        ] = None,
         root: Annotated[Optional[Path], typer.Option(help="Minari datasets folder.")] = None,  # noqa: UP045
         force: Annotated[bool, typer.Option(help="Replace a dataset of that ID.")] = False,
     ) -> None:
@@ -131,6 +142,8 @@ def register_commands(app: typer.Typer) -> None:
             behavior,
             episodes=episodes,
             seed=seed,
+            default_actions=parse_default_actions(default_action or []),
+            team_reward=team_reward,
             env_kwargs=parse_env_kwargs(env_kwarg or []),
             root=root,
             overwrite=force,
@@ -144,7 +157,7 @@ def register_commands(app: typer.Typer) -> None:
         seed: Annotated[int, typer.Option(help="Seed of the first episode.")] = 0,
         video: Annotated[Optional[Path], typer.Option(help="Write the first episode as a video: .mp4 (H.264) or .gif.")] = None,  # noqa: UP045
         fps: Annotated[Optional[float], typer.Option(help="Video frames per second (default: the environment's render_fps).")] = None,  # noqa: UP045
-        every: Annotated[int, typer.Option(help="Video: keep every K-th frame.")] = 1,
+        every: Annotated[int, typer.Option(help="Video: keep every K-th frame (the default fps is divided by K: real time).")] = 1,
         camera: Annotated[
             Optional[str],  # noqa: UP045
             typer.Option(help="MuJoCo video: a camera of the model (default: 'track', which follows the robot)."),
@@ -253,22 +266,33 @@ def register_commands(app: typer.Typer) -> None:
         except RunsFailed as err:
             console.print(f"[bold red]error:[/] {escape(str(err))}; the finished runs' tables are in {out}", soft_wrap=True)
             raise typer.Exit(1) from None
+        from rich.markdown import Markdown  # here, not at the top: `ma-offline --help` starts without it
+
         console.print(Markdown(markdown_table(results, config)))
         console.print(f"table: {out / 'results.md'}; curves: {out}/curves-*.png")
 
     @app.command()
     def demo(
         out: Annotated[Path, typer.Option(help="Folder for everything the demo writes.")] = Path("demo-output"),
-        steps: Annotated[int, typer.Option(help="Gradient updates per run (the short default budget).")] = 1000,
-        seeds: Annotated[int, typer.Option(help="Runs per learner and part.")] = 5,
+        full: Annotated[
+            bool, typer.Option(help="The full comparison: every learner and ablation on both parts, 5 seeds (about 20 CPU-minutes).")
+        ] = False,
+        steps: Annotated[Optional[int], typer.Option(help="Gradient updates per run (default 1000).")] = None,  # noqa: UP045
+        seeds: Annotated[Optional[int], typer.Option(help="Runs per learner and part (default 3; --full: 5).")] = None,  # noqa: UP045
         workers: Annotated[int, typer.Option(help="Parallel processes.")] = _default_workers(),
     ) -> None:
-        """The main job: build and show cliffnav/random-v0, render an episode, run the grid-world comparison."""
+        """The main job: build and show cliffnav/random-v0, render an episode, then the paper's point on 1000 random
+        grid-world episodes: CAST-BCQ against centralized BCQ, I-BCQ and I-ICQ (about 3 minutes on 2 cores)."""
+        from learners.experiments.gridworld import DEMO, FULL_DEMO
         from ma_offline_envs.cli import render, show
 
+        settings = dict(FULL_DEMO if full else DEMO)
+        settings |= {k: v for k, v in {"steps": steps, "seeds": seeds}.items() if v is not None}
+        # the grid world and its greedy policies are deterministic: one evaluation episode decides; --full keeps three
+        evaluation = {"eval_every": max(1, settings["steps"] // (10 if full else 4)), "eval_episodes": 3 if full else 1}
         show("cliffnav/random-v0", seed=None, root=None, build=True)
         render("cliffnav/random-v0", episode=None, pick="longest", out=out / "cliffnav-random-v0-longest-episode.png", seed=None, root=None)
-        run_and_report(out / "gridworld", seeds=seeds, steps=steps, eval_every=max(1, steps // 10), eval_episodes=3, workers=workers)
+        run_and_report(out / "gridworld", compact=not full, workers=workers, **settings, **evaluation)
 
     bench = typer.Typer(help="A pre-registered benchmark (PROTOCOL.md): run its cells into the results store, make its report.")
     app.add_typer(bench, name="bench", no_args_is_help=True)
@@ -336,6 +360,31 @@ CONFIG_FILE_KEYS = {"preset", "train", "hyperparameters"}
 RUN_RECORD_KEYS = {"learner", "dataset", "learner_config", "run_identity", "extended_from_steps", "label"}
 
 
+def logged_step(run_dir: Path) -> str:
+    """The ' at step N' of the last evaluation in the run folder's progress.csv (written with each checkpoint); '' without one."""
+    from learners.common.training import PROGRESS
+
+    try:
+        last = (run_dir / PROGRESS).read_text().strip().splitlines()[-1].split(",")[0]
+    except (OSError, IndexError):
+        return ""
+    return f" at step {last}" if last.isdigit() else ""
+
+
+def parse_default_actions(pairs: list[str]) -> dict | None:
+    """AGENT=VALUE strings (VALUE as JSON: 0, [0.0, 0.0]) as `create_dataset`'s default_actions; None without any."""
+    actions = {}
+    for pair in pairs:
+        agent, sep, value = pair.partition("=")
+        try:
+            actions[agent] = json.loads(value)
+        except json.JSONDecodeError:
+            sep = ""
+        if not sep or not agent:
+            raise ValueError(f"--default-action takes AGENT=VALUE with VALUE as JSON (e.g. walker_0=[0,0,0,0] or '*=0'), got {pair!r}")
+    return actions or None
+
+
 def default_run_dir(learner: str, dataset_id: str, seed: int, settings: dict) -> Path:
     """A folder of its own for every distinct command: learner, dataset (with its seed variant), seed, and settings.
 
@@ -380,8 +429,9 @@ def resolve_run_settings(preset: str | None, config_file: Path | None, hyper: st
     return {"preset": chosen, "train": train, "hyperparameters": hyperparameters}
 
 
-def run_and_report(out: Path, videos: bool = False, **settings: Any) -> None:
-    from learners.experiments.gridworld import PARTS, ComparisonConfig, markdown_tables, planned_runs, run_comparison
+def run_and_report(out: Path, videos: bool = False, compact: bool = False, **settings: Any) -> None:
+    """Run a grid-world comparison and print its tables (`compact`: one short table per part, 80 columns) and files."""
+    from learners.experiments.gridworld import ComparisonConfig, markdown_tables, planned_runs, run_comparison
 
     try:
         config = ComparisonConfig(**settings)
@@ -394,7 +444,33 @@ def run_and_report(out: Path, videos: bool = False, **settings: Any) -> None:
 
         for path in write_run_videos(planned_runs(out, config), out, suffix=".gif"):
             console.print(f"video: {path}")
-    console.print(Markdown(markdown_tables(results, config)))
-    console.print(f"table: {out / 'results.md'}")
-    for part in PARTS:
-        console.print(f"plot:  {out / f'curves-{part}.png'}")
+    if compact:
+        for table in compact_tables(results, config):
+            console.print(table)
+    else:
+        from rich.markdown import Markdown
+
+        console.print(Markdown(markdown_tables(results, config)))
+    console.print(f"table: {out / 'results.md'}", soft_wrap=True)  # a path is never broken over lines
+    for part in config.parts:
+        console.print(f"plot:  {out / f'curves-{part}.png'}", soft_wrap=True)
+
+
+def compact_tables(results: list[dict[str, Any]], config: Any) -> list[Table]:
+    """Per part, how many runs of each learner reach the goal at the end and hold it, and their mean final return."""
+    import numpy as np
+
+    from learners.experiments.gridworld import PARTS, summarize
+
+    tables = []
+    for part, rows in summarize(results, config).items():
+        title = f"{PARTS[part][0]}: {config.seeds} seeds, {config.steps} updates"
+        table = Table(title=title, caption="runs whose greedy policy reaches the goal; the best return is 6 (details: results.md)")
+        for column in ("learner", "reach the goal", "held", "final return"):
+            table.add_column(column, justify="left" if column == "learner" else "right")
+        for row in rows:
+            returns = [r["final_return"] for r in results if r["group"] == part and r["label"] == row["variant"]]
+            mean = f"{np.mean(returns):.1f}" if returns else "-"
+            table.add_row(row["variant"], f"{row['final']}/{row['planned']}", f"{row['held']}/{row['trained']}", mean)
+        tables.append(table)
+    return tables

@@ -46,7 +46,8 @@ def _by_action_space(discrete: str | None, continuous: str | None, many_discrete
     whose act() takes no `action_masks` is refused on a task with masks.
     """
 
-    def factory(spec: LearnerSpec, seed: int = 0, **hyperparameters: Any) -> Any:
+    def pick(spec: LearnerSpec) -> Callable[..., Any]:
+        """The class this learner builds for the task `spec` describes."""
         kinds = {type(space) for space in spec.action_spaces.values()}
         target = {frozenset({spaces.Discrete}): discrete, frozenset({spaces.Box}): continuous}.get(frozenset(kinds))
         if target is None:
@@ -62,6 +63,10 @@ def _by_action_space(discrete: str | None, continuous: str | None, many_discrete
                 "(infos[agent]['action_mask']): it would pick unavailable ones; the masked learners are "
                 "cast-bcq, cast-bcq-many, bcq, i-bcq, mabcq and icq-ma"
             )
+        return cls
+
+    def factory(spec: LearnerSpec, seed: int = 0, **hyperparameters: Any) -> Any:
+        cls = pick(spec)
         if "preset" in hyperparameters and "preset" not in inspect.signature(cls).parameters:
             raise LearnerOptionError(
                 "presets are for the continuous-action learners and the discrete ones that scale to many agents "
@@ -71,6 +76,7 @@ def _by_action_space(discrete: str | None, continuous: str | None, many_discrete
 
     many = f"; more than {MAX_JOINT_ACTIONS} joint actions or action masks: {many_discrete}" if many_discrete else ""
     factory.__doc__ = f"Discrete actions: {discrete}{many}; Box actions: {continuous}."
+    factory.pick = pick  # type: ignore[attr-defined]  # for takes_preset
     return factory
 
 
@@ -137,6 +143,17 @@ def _resolve(name: str) -> Callable[..., Any]:
         hint = f" Did you mean {', '.join(map(repr, close))}?" if close else ""
         raise KeyError(f"unknown learner {name!r}.{hint} Available: {', '.join(sorted(available()))}")
     return _load(target) if isinstance(target, str) else target
+
+
+def takes_preset(name: str, spec: LearnerSpec) -> bool:
+    """Whether the learner `name` takes ``preset=`` on the task `spec` describes (learners/CONTRACT.md: only a learner with a
+    `preset` parameter does; a built-in one picks its class from the action spaces, and only some of those classes have one)."""
+    factory = _resolve(name)
+    try:
+        target = factory.pick(spec) if hasattr(factory, "pick") else factory
+        return "preset" in inspect.signature(target).parameters
+    except (LearnerOptionError, TypeError, ValueError):  # not built for this task, or no introspectable signature: make() says why
+        return False
 
 
 def make(name: str, spec: LearnerSpec, seed: int = 0, **hyperparameters: Any) -> Any:

@@ -10,31 +10,71 @@ single-agent Minari MuJoCo datasets split among agents with
 ``ma_offline_envs.split_minari_dataset("mujoco/halfcheetah/medium-v0", "HalfCheetah", "2x3")``.
 """
 
+from typing import TYPE_CHECKING, Any
+
 __version__ = "0.1.0"
 
-from ma_offline_envs.registration import register_all
+from ma_offline_envs.registration import register_all  # noqa: E402
 
 register_all()
 
-from ma_offline_envs.data import (  # noqa: E402
-    DataCollector,
-    DatasetCorruptedError,
-    DatasetError,
-    DatasetInfo,
-    DatasetVersionError,
-    Episode,
-    MultiAgentDataset,
-    TorchBatch,
-    TransitionBatch,
-    UnknownDatasetError,
-    build_dataset,
-    create_dataset,
-    delete_dataset,
-    list_datasets,
-    load_dataset,
-    split_minari_dataset,
+# The dataset API is imported on first use (PEP 562): `import ma_offline_envs` registers the environments and no more,
+# so `ma-offline --help` starts fast; `ma_offline_envs.load_dataset` and `from ma_offline_envs import ...` work as ever.
+_DATA_API = (
+    "DataCollector",
+    "DatasetCorruptedError",
+    "DatasetError",
+    "DatasetInfo",
+    "DatasetVersionError",
+    "Episode",
+    "MultiAgentDataset",
+    "TorchBatch",
+    "TransitionBatch",
+    "UnknownDatasetError",
+    "build_dataset",
+    "create_dataset",
+    "delete_dataset",
+    "list_datasets",
+    "load_dataset",
+    "split_minari_dataset",
 )
+
+
+def __getattr__(name: str) -> Any:
+    if name not in _DATA_API:
+        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+    from ma_offline_envs import data
+
+    value = getattr(data, name)
+    globals()[name] = value
+    return value
+
+
+def __dir__() -> list[str]:
+    return sorted({*globals(), *_DATA_API})
+
+
 from ma_offline_envs.envs import default_action, make_parallel_env  # noqa: E402
+
+if TYPE_CHECKING:
+    from ma_offline_envs.data import (
+        DataCollector,
+        DatasetCorruptedError,
+        DatasetError,
+        DatasetInfo,
+        DatasetVersionError,
+        Episode,
+        MultiAgentDataset,
+        TorchBatch,
+        TransitionBatch,
+        UnknownDatasetError,
+        build_dataset,
+        create_dataset,
+        delete_dataset,
+        list_datasets,
+        load_dataset,
+        split_minari_dataset,
+    )
 
 __all__ = [
     # environments

@@ -35,6 +35,9 @@ class OneLineErrors(TyperGroup):
             if os.environ.get(DEBUG_VARIABLE):
                 raise
             fail(str(err.args[0]) if isinstance(err, KeyError) and err.args else str(err))
+        except KeyboardInterrupt:  # Ctrl-C: one line, not click's silent exit
+            errors.print("interrupted (Ctrl-C); `train` and `sweep` run again resume from their last checkpoints", soft_wrap=True)
+            raise typer.Exit(130) from None
 
 
 app = typer.Typer(cls=OneLineErrors, help="Offline multi-agent RL environments and datasets.", no_args_is_help=True, add_completion=False)
@@ -131,6 +134,9 @@ def delete(
 def doctor(
     root: RootOption = None,
     clean: Annotated[bool, typer.Option(help="Remove what killed builds left behind (else only report it).")] = True,
+    verify: Annotated[
+        bool, typer.Option(help="Hash every data file again (else a file unchanged since its last sha256 check is not rehashed).")
+    ] = False,
 ) -> None:
     """Verify every local dataset (format, manifest, sha256, behavior policies) and clean up after killed builds; exit 1 if any fails."""
     from ma_offline_envs.data import storage
@@ -145,7 +151,7 @@ def doctor(
     failed = 0
     for dataset_id in local_dataset_ids(root):
         try:
-            metadata = storage.check_dataset(dataset_id, root)
+            metadata = storage.check_dataset(dataset_id, root, verify=verify)
             known = resolve(dataset_id)
             if known is not None:
                 check_input_files(dataset_id, known[0], metadata)
@@ -209,7 +215,9 @@ def render(
     ] = "auto",
     out: Annotated[Path, typer.Option(help="Output file: .mp4 (H.264), .gif (animation) or .png (filmstrip).")] = Path("episode.png"),
     fps: Annotated[Optional[float], typer.Option(help="Frames per second of a video (default: the environment's render_fps).")] = None,  # noqa: UP045
-    every: Annotated[int, typer.Option(help="Keep every K-th frame (videos play K times faster; a .png keeps 48 at most).")] = 1,
+    every: Annotated[
+        int, typer.Option(help="Keep every K-th frame (the default fps is divided by K: videos keep real time; a .png keeps 48 at most).")
+    ] = 1,
     max_steps: Annotated[Optional[int], typer.Option(help="Replay at most this many steps.")] = None,  # noqa: UP045
     camera: Annotated[
         Optional[str],  # noqa: UP045

@@ -132,7 +132,7 @@ def render_episode(
         frames = replay_frames(dataset, episode, view, env=env)
         if suffix == ".png":
             return save_filmstrip(frames, out, count=1 + steps // view.every), 1 + steps // view.every
-        with VideoWriter(out, fps or render_fps(env)) as video:
+        with VideoWriter(out, fps or render_fps(env, view.every)) as video:
             for frame in frames:
                 video.write(frame)
         return out, video.frames

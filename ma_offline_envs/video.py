@@ -197,9 +197,11 @@ def frame_source(env: Any, *, camera: str | None = None, width: int | None = Non
     return env.render, lambda: None
 
 
-def render_fps(env: Any) -> float:
+def render_fps(env: Any, every: int = 1) -> float:
+    """The environment's ``render_fps`` (30 without one), divided by `every`: a video of every `every`-th frame then
+    plays in real time."""
     metadata = getattr(getattr(env, "unwrapped", env), "metadata", None) or getattr(env, "metadata", {})
-    return float(metadata.get("render_fps") or 30)
+    return float(metadata.get("render_fps") or 30) / every
 
 
 # ---------------------------------------------------------------------------

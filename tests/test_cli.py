@@ -85,9 +85,11 @@ def test_demo_is_the_main_job(tmp_path):
     result = invoke("demo", "--out", str(tmp_path), "--steps", "20", "--seeds", "1", "--workers", "1")
     assert result.exit_code == 0, result.output
     assert (tmp_path / "cliffnav-random-v0-longest-episode.png").exists()
-    for name in ("results.md", "results.csv", "curves-random-100.png", "curves-random-1000.png"):
+    for name in ("results.md", "results.csv", "curves-random-1000.png"):  # the short demo: 1000 random episodes
         assert (tmp_path / "gridworld" / name).exists()
-    assert "CAST-BCQ w/o CSAA" in result.output and "I-ICQ" in result.output
+    assert all(name in result.output for name in ("CAST-BCQ", "BCQ (centralized)", "I-BCQ", "I-ICQ"))
+    assert "CAST-BCQ w/o CSAA" not in result.output  # the ablations are --full's
+    assert f"plot:  {tmp_path / 'gridworld' / 'curves-random-1000.png'}" in result.output.splitlines()
 
 
 def test_learner_commands(tmp_path):

@@ -176,7 +176,8 @@ def test_mujoco_episode_renders_with_behavior_labels(minari_root, tmp_path):
     result = runner.invoke(app, ["render", "test/cheetah-v0", "--out", str(out), "--every", "5", "--width", "64", "--height", "48"])
     assert result.exit_code == 0, result.output
     meta, count = frame_count(out)
-    assert count == 5 and meta["size"] == (64, 48) and meta["fps"] == pytest.approx(20)  # steps 0, 5, ..., 20; HalfCheetah's fps
+    # steps 0, 5, ..., 20; HalfCheetah's 20 fps over --every 5, so the video keeps real time
+    assert count == 5 and meta["size"] == (64, 48) and meta["fps"] == pytest.approx(20 / 5)
 
     dataset = ma_offline_envs.load_dataset("test/cheetah-v0")
     episode = dataset.episode(0)

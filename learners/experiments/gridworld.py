@@ -46,6 +46,10 @@ VARIANTS: dict[str, tuple[str, dict[str, Any]]] = {  # in the order a budget-cut
     "CAST-BCQ joint support, partners=data": ("cast-bcq", {"joint_support": True, "partners": "data"}),
 }
 PARTS = {"random-100": ("cliffnav/random-v0", True), "random-1000": ("cliffnav/random-1000-v0", False)}  # (ID, vary dataset seed)
+# `ma-offline demo`: the paper's point in about 3 minutes on 2 cores (decentralized CAST-BCQ reaches the goal from 1000
+# random episodes like centralized BCQ, the independent learners do not); `--full`: every variant on both parts.
+DEMO = {"parts": ("random-1000",), "variants": ("CAST-BCQ", "BCQ (centralized)", "I-BCQ", "I-ICQ"), "seeds": 3, "steps": 1000}
+FULL_DEMO = {"parts": tuple(PARTS), "variants": tuple(VARIANTS), "seeds": 5, "steps": 1000}
 
 
 @dataclass(frozen=True)

@@ -82,14 +82,21 @@ class SweepConfig:
 
 
 def planned_runs(out: Path, config: SweepConfig) -> list[Run]:
+    """Every (dataset, learner, seed) run; the preset goes only to learners that take one on that dataset (learners/CONTRACT.md)."""
+    import ma_offline_envs
+    from learners import LearnerSpec
+    from learners.registry import takes_preset
+
     batch = TRAIN_PRESETS[config.preset]["batch_size"]
     runs = []
     for dataset_id in config.datasets:
+        spec = LearnerSpec.from_dataset(ma_offline_envs.load_dataset(dataset_id))  # built here if missing, with a progress bar
         for label, learner, hyper in config.variants(dataset_id):
+            preset = {"preset": config.preset} if takes_preset(learner, spec) else {}
             for seed in range(config.seeds):
                 train = TrainConfig(config.steps, batch, config.eval_every, config.eval_episodes, seed=seed)
                 folder = out / "runs" / slug(dataset_id) / slug(label) / f"seed{seed}"
-                runs.append(Run(dataset_id, label, learner, {"preset": config.preset, **hyper}, dataset_id, None, seed, str(folder), train))
+                runs.append(Run(dataset_id, label, learner, {**preset, **hyper}, dataset_id, None, seed, str(folder), train))
     return runs
 
 
@@ -143,9 +150,11 @@ def summary_table(results: list[dict[str, Any]], config: SweepConfig, key: str =
 
 
 def markdown_table(results: list[dict[str, Any]], config: SweepConfig) -> str:
+    mujoco = any(d.startswith("mamujoco/") for d in config.datasets)  # the release's budget is MuJoCo's; say it only there
     lines = [
-        f"{config.seeds} seeds, preset `{config.preset}`, {config.steps} updates (the CAST-BCQ release: 2e4 on MuJoCo), "
-        f"final evaluation over {config.eval_episodes} episodes. Normalized = 100 * (R - random) / (reference - random) "
+        f"{config.seeds} seeds, preset `{config.preset}` (for the learners that take one), {config.steps} updates"
+        + (" (the CAST-BCQ release: 2e4 on MuJoCo)" if mujoco else "")
+        + f", final evaluation over {config.eval_episodes} episodes. Normalized = 100 * (R - random) / (reference - random) "
         "with each dataset's own references (our uniform-random return and its ref_max_score: the expert policy's, "
         "or the upper behavior level's where a dataset has no expert).",
         "",

@@ -8,6 +8,12 @@ labels, success where the environment reports ``is_success``, and each
 agent's available actions where it reports PettingZoo's
 ``infos[agent]["action_mask"]``). The recipes of
 this package record their datasets through it, and so does `create_dataset`.
+
+The team reward is an explicit rule (`TEAM_REWARDS`): by default ("equal") the
+agents' rewards must be equal at every step, and that value is the team
+reward; where they differ (multiwalker with ``shared_reward=False``), choose
+"sum", "mean" or an agent's name, and every agent's own reward is kept beside
+the team reward (`Episode.agent_rewards`, stored as ``infos["agent_rewards"]``).
 """
 
 from __future__ import annotations
@@ -25,6 +31,8 @@ from ma_offline_envs.data.dataset import Episode
 
 # (observations, rng) -> joint action; one per episode, built from its behavior labels.
 JointPolicy = Callable[[dict[str, np.ndarray], np.random.Generator], dict[str, object]]
+# How the team reward comes from the agents' rewards; an agent's name is a rule too (that agent's reward).
+TEAM_REWARDS = ("equal", "sum", "mean")
 
 
 def episode_seeds(seed: int, count: int) -> list[int]:
@@ -33,14 +41,38 @@ def episode_seeds(seed: int, count: int) -> list[int]:
 
 
 def has_state(env: ParallelEnv) -> bool:
-    """Whether `env` offers a global state (``state()`` and ``state_space``)."""
-    try:
-        env.state()
-    except (NotImplementedError, AttributeError):
-        return False
-    except RuntimeError:  # it has one, readable only after reset() (SMAX); NotImplementedError, a RuntimeError, is caught above
-        pass
-    return getattr(env, "state_space", None) is not None
+    """Whether `env` offers a global state: a ``state_space`` and a ``state()`` of its own.
+
+    Decided without calling ``state()``, which many environments refuse before ``reset()`` (PettingZoo's own under
+    ``OrderEnforcing``: multiwalker, pursuit, pistonball, cooperative_pong; SMAX).
+    """
+    return getattr(env, "state_space", None) is not None and type(env).state is not ParallelEnv.state
+
+
+def check_team_reward(rule: str | None, agents: list[str]) -> str:
+    """`rule` ("equal" where None) if it is one of `TEAM_REWARDS` or an agent's name, else a ValueError naming the choices."""
+    rule = "equal" if rule is None else rule
+    if rule not in TEAM_REWARDS and rule not in agents:
+        raise ValueError(f"team reward {rule!r} is neither one of {', '.join(TEAM_REWARDS)} nor an agent ({', '.join(agents)})")
+    return rule
+
+
+def team_reward(rewards: dict[str, Any], agents: list[str], rule: str, where: str) -> float:
+    """The team reward of one step's `rewards` by `rule` (see `TEAM_REWARDS`); "equal" refuses rewards that differ."""
+    values = [float(rewards[a]) for a in agents]
+    if rule == "equal":
+        if any(v != values[0] for v in values):
+            given = ", ".join(f"{a} {v:g}" for a, v in zip(agents, values, strict=True))
+            raise ValueError(
+                f"the agents' rewards differ {where} ({given}); say how they make the team reward: team_reward='sum', 'mean' "
+                "or an agent's name (CLI: --team-reward sum|mean|AGENT); every agent's own reward is kept in the dataset too"
+            )
+        return values[0]
+    if rule == "sum":
+        return float(np.sum(values))
+    if rule == "mean":
+        return float(np.mean(values))
+    return float(rewards[rule])
 
 
 def joint_state_space(env: ParallelEnv) -> spaces.Space:
@@ -66,18 +98,31 @@ class DataCollector(BaseParallelWrapper):
     the final one included, and every step must report them and take only
     available actions (checked here, so a recording never ends in a dataset
     that fails to load).
+
+    ``team_reward``: the rule that makes the team reward (see the module
+    docstring); with any rule but "equal" each agent's reward is kept too.
+    An environment that cannot report its state once an episode has
+    terminated (stock multiwalker: its fallen walkers are gone) records the
+    state before the last step as the final one; a terminal state is never
+    bootstrapped from.
     """
 
-    def __init__(self, env: ParallelEnv, behavior: dict[str, str] | str = "unlabelled"):
+    def __init__(self, env: ParallelEnv, behavior: dict[str, str] | str = "unlabelled", team_reward: str | None = None):
         super().__init__(env)
         self.behavior = behavior
+        self.team_reward = check_team_reward(team_reward, list(env.possible_agents))
         self.episodes: list[Episode] = []
         self._with_state = has_state(env)
         self._open: dict[str, Any] | None = None
 
-    def _state(self, observations: dict[str, Any]) -> np.ndarray:
+    def _state(self, observations: dict[str, Any], terminated: bool = False) -> np.ndarray:
         if self._with_state:
-            return np.asarray(self.env.state())
+            try:
+                return np.asarray(self.env.state())
+            except Exception:  # whatever an environment raises once its episode is over (multiwalker: AttributeError)
+                if not terminated or self._open is None:
+                    raise
+                return self._open["states"][-1]
         flat = [spaces.flatten(self.env.observation_space(a), observations[a]) for a in self.env.possible_agents]
         return np.concatenate(flat).astype(np.float64)
 
@@ -117,6 +162,7 @@ class DataCollector(BaseParallelWrapper):
             "terminations": [],
             "truncations": [],
             "success": [],
+            **({} if self.team_reward == "equal" else {"agent_rewards": {a: [] for a in agents}}),
         }
         if any("action_mask" in (infos.get(a) or {}) for a in agents):
             masks = self._masks(infos, "after reset()")
@@ -143,8 +189,11 @@ class DataCollector(BaseParallelWrapper):
         for a in agents:
             record["observations"][a].append(observations[a])
             record["actions"][a].append(actions[a])
-        record["states"].append(self._state(observations))
-        record["rewards"].append(rewards[agents[0]])
+        record["states"].append(self._state(observations, terminated=not self.env.agents and any(terminations.values())))
+        where = f"at step {len(record['rewards'])} of episode {len(self.episodes)}"
+        record["rewards"].append(team_reward(rewards, agents, self.team_reward, where))
+        for a in agents if "agent_rewards" in record else ():
+            record["agent_rewards"][a].append(float(rewards[a]))
         record["terminations"].append(any(terminations.values()))
         record["truncations"].append(any(truncations.values()) and not any(terminations.values()))
         record["success"] = [info["is_success"] for info in infos.values() if "is_success" in info]
@@ -172,6 +221,9 @@ class DataCollector(BaseParallelWrapper):
                 success=bool(any(record["success"])) if record["success"] else None,
                 action_masks={a: np.asarray(v, dtype=bool) for a, v in record["action_masks"].items()}
                 if "action_masks" in record
+                else None,
+                agent_rewards={a: np.asarray(v, dtype=np.float64) for a, v in record["agent_rewards"].items()}
+                if "agent_rewards" in record
                 else None,
             )
         )

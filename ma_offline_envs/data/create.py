@@ -39,6 +39,7 @@ def create_dataset(
     env_kwargs: Mapping[str, Any] | None = None,
     behavior: str | Mapping[str, str] | None = None,
     default_actions: Mapping[str, Any] | None = None,
+    team_reward: str | None = None,
     reference_scores: Mapping[str, float] | None = None,
     description: str | None = None,
     algorithm_name: str | None = None,
@@ -67,7 +68,13 @@ def create_dataset(
             per episode; by default derived from the policy.
         default_actions: each agent's "do nothing" action, for counterfactual
             learners; by default the environment's ``default_action(agent)``,
-            else zeros for Box actions.
+            else zeros for Box actions; the key ``"*"`` stands for every agent
+            not named (CLI: ``--default-action AGENT=VALUE``, ``'*=VALUE'``).
+        team_reward: how the stored (team) reward comes from the agents'
+            rewards: None or "equal" (they must be equal at every step, else a
+            ValueError), "sum", "mean" or an agent's name; recorded in the
+            metadata (`dataset.team_reward`), and with any rule but "equal"
+            every agent's own reward is kept too (`dataset.agent_rewards`).
         reference_scores: ``{"ref_min_score": ..., "ref_max_score": ...}``
             (and any others), for normalized scores.
     """
@@ -87,7 +94,7 @@ def create_dataset(
     from ma_offline_envs.data.api import _rich_progress
 
     advance, close = _rich_progress(episodes, f"recording {dataset_id}") if progress else (lambda: None, lambda: None)
-    collector = DataCollector(parallel, labels)
+    collector = DataCollector(parallel, labels, team_reward)
     try:
         for episode_seed in episode_seeds(seed, episodes):
             rng = np.random.default_rng(episode_seed)
@@ -113,6 +120,7 @@ def create_dataset(
         reference_scores=scores,
         state_space=joint_state_space(parallel),
         default_actions=defaults,
+        team_reward=collector.team_reward,
         recipe={"id": dataset_id, "seed": seed, "episodes": episodes, "params": {"created_by": "ma_offline_envs.create_dataset"}},
         env_kwargs=kwargs,
         observation_space=observation_space,
@@ -251,15 +259,20 @@ def _default_actions(env: ParallelEnv, agents: list[str], given: Mapping[str, An
     from ma_offline_envs.envs import default_action
 
     if given is not None:
-        missing = [a for a in agents if a not in given]
-        if missing:
-            raise ValueError(f"default_actions lacks {missing}")
-        chosen = dict(given)
+        unknown = sorted(set(given) - set(agents) - {"*"})
+        missing = [a for a in agents if a not in given and "*" not in given]
+        if unknown or missing:
+            wrong = f"names no agent {unknown}" if unknown else f"lacks {missing}"
+            raise ValueError(f"default_actions {wrong} (CLI: --default-action AGENT=VALUE or '*=VALUE'); the agents are {agents}")
+        chosen = {a: given[a] if a in given else given["*"] for a in agents}
     else:
         try:
             chosen = {a: default_action(env, a) for a in agents}
         except ValueError as err:
-            raise ValueError(f"{err}; pass default_actions={{agent: action}} (e.g. the no-op action)") from None
+            raise ValueError(
+                f"{err}; pass default_actions={{agent: action}} (e.g. the no-op action; CLI: --default-action AGENT=VALUE, "
+                "repeated, or --default-action '*=VALUE' for every agent)"
+            ) from None
     for agent, action in chosen.items():
         if not env.action_space(agent).contains(np.asarray(action, dtype=env.action_space(agent).dtype)):
             raise ValueError(f"default action {action!r} of {agent} is not in its action space {env.action_space(agent)}")

@@ -106,6 +106,7 @@ class Episode:
     states: np.ndarray
     success: bool | None = None  # the environment's "is_success" at the end, where it reports one
     action_masks: AgentArrays | None = None  # bool (len + 1, n_actions) per agent, like observations; None without masks
+    agent_rewards: AgentArrays | None = None  # float64 (len,) per agent, where `rewards` is a team-reward rule's; None: all equal
 
     def __len__(self) -> int:
         return len(self.rewards)
@@ -163,6 +164,7 @@ class MultiAgentDataset:
     metadata: Mapping[str, Any] = field(default_factory=dict)
     action_masks: AgentArrays | None = None  # bool (rows, n_actions) per agent: available actions at s; None without masks
     next_action_masks: AgentArrays | None = None  # the same at s' (same episode)
+    agent_rewards: AgentArrays | None = None  # float64 (rows,) per agent where `rewards` is made by a rule (`team_reward`)
     next_actions: AgentArrays = field(init=False, repr=False)  # derived: the next row's action, same episode
     has_next_action: np.ndarray = field(init=False, repr=False)  # derived: False on each episode's last row
 
@@ -188,6 +190,8 @@ class MultiAgentDataset:
                     f"action_masks[{agent}]": self.action_masks[agent],
                     f"next_action_masks[{agent}]": self.next_action_masks[agent],
                 }
+        for agent in self.agents if self.agent_rewards is not None else ():
+            columns[f"agent_rewards[{agent}]"] = self.agent_rewards[agent]
         bad = {name: len(col) for name, col in columns.items() if len(col) != n}
         if bad:
             raise ValueError(f"every column needs {n} rows (one per transition), got {bad}")
@@ -263,6 +267,12 @@ class MultiAgentDataset:
         return None if stored is None else np.asarray(stored, dtype=bool)
 
     @property
+    def team_reward(self) -> str:
+        """How `rewards` comes from the agents' rewards: "equal" (they were equal at every step; datasets that record no
+        rule), "sum", "mean" or an agent's name; every agent's own reward is in `agent_rewards` unless "equal"."""
+        return str(self.metadata.get("ma_offline_envs", {}).get("team_reward", "equal"))
+
+    @property
     def default_actions(self) -> dict[str, np.ndarray]:
         """Each agent's "do nothing" action (the counterfactual baseline of CAST-BCQ)."""
         stored = self.metadata.get("ma_offline_envs", {}).get("default_actions", {})
@@ -316,6 +326,7 @@ class MultiAgentDataset:
             action_masks=None
             if self.action_masks is None
             else {a: with_final(self.action_masks[a], self.next_action_masks[a]) for a in self.agents},
+            agent_rewards=None if self.agent_rewards is None else {a: v[lo:hi] for a, v in self.agent_rewards.items()},
         )
 
     def episodes(self) -> Iterator[Episode]:

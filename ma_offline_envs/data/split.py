@@ -25,7 +25,7 @@ from gymnasium import spaces
 
 from ma_offline_envs.data import storage
 from ma_offline_envs.data.dataset import MultiAgentDataset
-from ma_offline_envs.data.errors import UnknownDatasetError
+from ma_offline_envs.data.errors import DatasetError, UnknownDatasetError
 
 CLIPPED_STATE_SCENARIOS = {"Walker2d": "joint velocities clipped to [-10, 10], as in the single-agent observation"}
 
@@ -45,14 +45,33 @@ def _observation_indices(env) -> dict[str, np.ndarray]:
     return indices
 
 
-def split_minari_dataset(minari_id: str, scenario: str, partition: str, *, root: str | os.PathLike | None = None) -> MultiAgentDataset:
+def split_minari_dataset(
+    minari_id: str,
+    scenario: str,
+    partition: str,
+    *,
+    root: str | os.PathLike | None = None,
+    dataset_id: str | None = None,
+    overwrite: bool = False,
+) -> MultiAgentDataset:
     """A local single-agent Minari dataset of ``{scenario}-v5`` as a multi-agent dataset of `partition`.
 
     Example: ``split_minari_dataset("mujoco/halfcheetah/medium-v0", "HalfCheetah", "2x3")``.
     Nothing is downloaded: fetch the dataset first (``minari download <id>``).
     The behavior label of every agent in every episode is `minari_id`.
+
+    Without `dataset_id` the split lives in memory only (its ID, ``minari_id:Scenario-partition``,
+    names it but is no dataset ID). With ``dataset_id="mine/halfcheetah-2x3-medium-v0"`` it is
+    also written under `root` as a multi-agent dataset of that ID (`overwrite` replaces one), and
+    the dataset returned is the one read back: it loads by ID (`load_dataset`) and trains from the
+    CLI (``ma-offline train cast-bcq mine/halfcheetah-2x3-medium-v0``).
     """
     from ma_offline_envs.mamujoco import action_indices, parallel_env
+
+    if dataset_id is not None:
+        storage.validate_dataset_id(dataset_id)
+        if storage.dataset_dir(dataset_id, root).exists() and not overwrite:
+            raise DatasetError(f"{dataset_id} exists already at {storage.dataset_dir(dataset_id, root)}; pass overwrite=True to replace it")
 
     env = parallel_env(scenario, partition)
     path = storage.dataset_dir(minari_id, root) / "data"
@@ -118,4 +137,36 @@ def split_minari_dataset(minari_id: str, scenario: str, partition: str, *, root:
         },
     )
     env.close()
-    return dataset
+    return dataset if dataset_id is None else _write_split(dataset, dataset_id, root, overwrite)
+
+
+def _write_split(split: MultiAgentDataset, dataset_id: str, root: str | os.PathLike | None, overwrite: bool) -> MultiAgentDataset:
+    """`split` stored as the dataset `dataset_id` (evaluated in its MaMuJoCo environment), read back from disk."""
+    from ma_offline_envs.data.create import _gymnasium_view
+
+    ours = split.metadata[storage.METADATA_KEY]
+    references = dict(ours["reference_scores"])
+    storage.write_dataset(
+        dataset_id,
+        list(split.episodes()),
+        env_id=_gymnasium_view(ours["pettingzoo_env_id"], {}),
+        pettingzoo_env_id=ours["pettingzoo_env_id"],
+        algorithm_name=ours["source"]["minari_dataset"],
+        description=split.metadata["description"],
+        ref_min_score=references.pop("ref_min_score", None),
+        ref_max_score=references.pop("ref_max_score", None),
+        reference_scores=references,
+        state_space=split.state_space,
+        default_actions=ours["default_actions"],
+        recipe={
+            "id": dataset_id,
+            "seed": None,
+            "episodes": split.num_episodes,
+            "params": {"created_by": "ma_offline_envs.split_minari_dataset", **ours["source"]},
+        },
+        observation_space=spaces.Dict(split.observation_spaces),
+        action_space=spaces.Dict(split.action_spaces),
+        root=root,
+        overwrite=overwrite,
+    )
+    return storage.read_dataset(dataset_id, root)

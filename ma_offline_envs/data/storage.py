@@ -47,6 +47,7 @@ from minari.namespace import create_namespace, list_local_namespaces
 from minari.serialization import deserialize_space, serialize_space
 from minari.storage.datasets_root_dir import get_dataset_path
 
+from ma_offline_envs.data import verified
 from ma_offline_envs.data.dataset import Episode, MultiAgentDataset
 from ma_offline_envs.data.errors import (
     DatasetCorruptedError,
@@ -59,6 +60,8 @@ from ma_offline_envs.data.files import UnsafePathError, contained
 from ma_offline_envs.data.locks import hold_lock, try_lock
 
 ACTION_MASK_KEY = "action_mask"  # the key of the masks in each step's infos, as in PettingZoo's infos[agent]
+# each agent's own reward in each step's infos, where the team reward is a rule's ("sum", "mean", an agent's) and not "equal"
+AGENT_REWARDS_KEY = "agent_rewards"
 FORMAT_VERSION = 2  # bump when the on-disk layout or our metadata changes incompatibly (2: metadata in the manifest)
 METADATA_KEY = "ma_offline_envs"
 DATA_FILE = "main_data.hdf5"
@@ -66,7 +69,8 @@ STAGING_DIR = ".ma_offline_staging"
 LOCKS_DIR = ".ma_offline_locks"
 # Minari's grammar, ``[namespace/]name-vN``, with every part a plain file name: no "", "." or "..", no leading dot.
 DATASET_ID = re.compile(r"(?:[A-Za-z0-9_][A-Za-z0-9_.-]*/)*[A-Za-z0-9_][A-Za-z0-9_.-]*-v\d+")
-# Our metadata keys (under METADATA_KEY), documented in datasets/README.md; "episode_success" and "action_mask_key" are optional.
+# Our metadata keys (under METADATA_KEY), documented in datasets/README.md; "episode_success", "action_mask_key",
+# "team_reward" (absent: "equal") and "agent_rewards_key" are optional.
 REQUIRED_KEYS = (
     "format_version",
     "package_version",
@@ -178,6 +182,12 @@ def _episode_buffer(episode: Episode, index: int) -> EpisodeBuffer:
                 if episode.action_masks is None
                 else {ACTION_MASK_KEY: {a: np.asarray(v, dtype=bool) for a, v in episode.action_masks.items()}}
             ),
+            # one row per observation, as Minari aligns infos: the reset's row (no reward yet) is 0
+            **(
+                {}
+                if episode.agent_rewards is None
+                else {AGENT_REWARDS_KEY: {a: np.concatenate([[0.0], v]).astype(np.float64) for a, v in episode.agent_rewards.items()}}
+            ),
         },
     )
 
@@ -243,6 +253,7 @@ def write_dataset(
     action_space: spaces.Dict | None = None,
     root: str | os.PathLike | None = None,
     overwrite: bool = False,
+    team_reward: str | None = None,
 ) -> Path:
     """Write `episodes` as the Minari dataset `dataset_id`, atomically; returns its folder.
 
@@ -250,7 +261,8 @@ def write_dataset(
     None for an environment without one; `pettingzoo_env_id` (a registry ID or
     ``"module:callable"``) and `env_kwargs` rebuild the environment the data
     came from (`MultiAgentDataset.make_env`). Without `env_id`, pass the joint
-    `observation_space` and `action_space` (`Dict`s keyed by agent).
+    `observation_space` and `action_space` (`Dict`s keyed by agent). `team_reward`: the rule that made the
+    episodes' rewards (`ma_offline_envs.data.collect.TEAM_REWARDS`), recorded where given (absent: "equal").
     """
     from ma_offline_envs import __version__
 
@@ -294,6 +306,8 @@ def write_dataset(
             "episode_behavior": {a: [ep.behavior[a] for ep in episodes] for a in agents},
             **({"episode_success": [bool(ep.success) for ep in episodes]} if episodes[0].success is not None else {}),
             **({"action_mask_key": ACTION_MASK_KEY} if all(with_masks) else {}),
+            **({} if team_reward is None else {"team_reward": team_reward}),
+            **({"agent_rewards_key": AGENT_REWARDS_KEY} if episodes[0].agent_rewards is not None else {}),
             "reference_scores": {
                 **({} if ref_min_score is None else {"ref_min_score": ref_min_score, "ref_max_score": ref_max_score}),
                 **(reference_scores or {}),
@@ -351,17 +365,27 @@ def _stage(dataset_id: str, episodes: Sequence[Episode], staging: Path, minari_f
 def read_metadata(dataset_id: str, root: str | os.PathLike | None = None) -> dict[str, Any]:
     path = dataset_dir(dataset_id, root) / "data" / "metadata.json"
     try:
-        return json.loads(path.read_text())
+        metadata = json.loads(path.read_text())
     except FileNotFoundError:
         raise DatasetCorruptedError(f"{dataset_id}: {path} is missing") from None
     except (json.JSONDecodeError, UnicodeDecodeError) as err:
         raise DatasetCorruptedError(
             f"{dataset_id}: {path} is not valid JSON ({err}); rebuild it with `ma-offline build {dataset_id} --force`"
         ) from None
+    if not isinstance(metadata, dict):
+        raise DatasetCorruptedError(
+            f"{dataset_id}: {path} holds a JSON {type(metadata).__name__}, not an object; "
+            f"rebuild it with `ma-offline build {dataset_id} --force`"
+        )
+    return metadata
 
 
-def check_dataset(dataset_id: str, root: str | os.PathLike | None = None) -> dict[str, Any]:
-    """Validate version and checksum without loading the arrays; returns the metadata."""
+def check_dataset(dataset_id: str, root: str | os.PathLike | None = None, *, verify: bool = False) -> dict[str, Any]:
+    """Validate version and checksum without loading the arrays; returns the metadata.
+
+    The data file's sha256 is computed once and remembered with its stat fingerprint (`ma_offline_envs.data.verified`);
+    it is computed again when the file changes, or always with `verify` (``ma-offline doctor --verify``).
+    """
     metadata = read_metadata(dataset_id, root)
     ours = metadata.get(METADATA_KEY)
     rebuild = f"rebuild it with `ma-offline build {dataset_id} --force`"
@@ -382,17 +406,28 @@ def check_dataset(dataset_id: str, root: str | os.PathLike | None = None) -> dic
             f"{dataset_id} was written by Minari {metadata.get('minari_version')!r}, "
             f"which Minari {minari.__version__} cannot read: {rebuild}"
         )
+    if metadata.get("data_format", "hdf5") != "hdf5":
+        raise DatasetCorruptedError(
+            f"{dataset_id}: its data_format is {metadata.get('data_format')!r}; this package writes 'hdf5': {rebuild}"
+        )
     data_file = dataset_dir(dataset_id, root) / "data" / DATA_FILE
     if not data_file.is_file():
         raise DatasetCorruptedError(f"{dataset_id}: {data_file} is missing; {rebuild}")
     checksum = ours.get("checksum", {})
+    if not isinstance(checksum, dict):
+        raise DatasetCorruptedError(f"{dataset_id}: its checksum is {type(checksum).__name__}, not the sha256 record; {rebuild}")
     if manifest_digest(metadata) != checksum.get("metadata_digest"):
         raise DatasetCorruptedError(
             f"{dataset_id}: metadata.json fails its sha256 manifest (spaces, episode counts, reference scores, default actions "
             f"or behavior labels were edited); {rebuild}"
         )
-    if file_sha256(data_file) != checksum.get("digest"):
-        raise DatasetCorruptedError(f"{dataset_id}: {data_file} fails its sha256 checksum (truncated or modified); {rebuild}")
+    folder, digest = dataset_dir(dataset_id, root), str(checksum.get("digest"))
+    if verify or not verified.remembered(folder, data_file, digest):  # hashed once, then again only when the file changes
+        before = verified.fingerprint(data_file)
+        if file_sha256(data_file) != digest:
+            verified.forget(folder, datasets_root(root))
+            raise DatasetCorruptedError(f"{dataset_id}: {data_file} fails its sha256 checksum (truncated or modified); {rebuild}")
+        verified.remember(folder, datasets_root(root), data_file, digest, before)
     return metadata
 
 
@@ -444,12 +479,65 @@ def _check_action_masks(
 
 
 def read_dataset(dataset_id: str, root: str | os.PathLike | None = None) -> MultiAgentDataset:
-    """Load a dataset written by `write_dataset`, after checking it."""
+    """Load a dataset written by `write_dataset`, after checking it.
+
+    A verified, unchanged data file is decoded once: its flat arrays are kept beside it and opened memory-mapped
+    (`ma_offline_envs.data.verified`), so opening it again takes milliseconds instead of seconds.
+    """
     metadata = check_dataset(dataset_id, root)
     ours = metadata[METADATA_KEY]
     agents = list(ours["agents"])
+    folder = dataset_dir(dataset_id, root)
+    data_file, digest = folder / "data" / DATA_FILE, str(ours["checksum"]["digest"])
     try:
-        minari_dataset = minari.MinariDataset(dataset_dir(dataset_id, root) / "data")
+        minari_dataset = minari.MinariDataset(folder / "data")
+    except (OSError, KeyError, ValueError, AssertionError) as err:
+        raise DatasetCorruptedError(f"{dataset_id}: cannot read the HDF5 data ({err})") from None
+    obs_space = minari_dataset.observation_space
+    act_space = minari_dataset.action_space
+    kept = verified.cached_arrays(folder, data_file, digest)
+    if kept is None:
+        arrays, seeds = _decode(dataset_id, minari_dataset, ours)
+        verified.cache_arrays(folder, datasets_root(root), data_file, digest, arrays, seeds)
+    else:
+        arrays, seeds = kept
+
+    def per_agent(name: str) -> dict[str, np.ndarray] | None:
+        return {a: arrays[f"{name}.{i}"] for i, a in enumerate(agents)} if f"{name}.0" in arrays else None
+
+    actions = per_agent("actions")
+    _check_actions(dataset_id, actions, {a: act_space[a] for a in agents})
+    masks = per_agent("action_masks")
+    if masks is not None:
+        _check_action_masks(dataset_id, actions, masks, {a: act_space[a] for a in agents}, arrays["episode_starts"])
+    return MultiAgentDataset(
+        dataset_id=dataset_id,
+        agents=agents,
+        observation_spaces={a: obs_space[a] for a in agents},
+        action_spaces={a: act_space[a] for a in agents},
+        state_space=deserialize_space(ours["state_space"]),
+        observations=per_agent("observations"),
+        actions=actions,
+        rewards=arrays["rewards"],  # as Minari stores them (float64); batches cast to float32 for torch
+        next_observations=per_agent("next_observations"),
+        terminations=arrays["terminations"],
+        truncations=arrays["truncations"],
+        states=arrays["states"],
+        next_states=arrays["next_states"],
+        episode_starts=arrays["episode_starts"],
+        episode_seeds=[None if s is None else int(s) for s in seeds],
+        episode_behavior={a: list(v) for a, v in ours["episode_behavior"].items()},
+        metadata=metadata,
+        action_masks=masks,
+        next_action_masks=per_agent("next_action_masks"),
+        agent_rewards=per_agent("agent_rewards"),
+    )
+
+
+def _decode(dataset_id: str, minari_dataset: minari.MinariDataset, ours: dict[str, Any]) -> tuple[dict[str, np.ndarray], list]:
+    """The flat arrays of every episode (per-agent ones named ``name.<agent index>``) and the episode seeds."""
+    agents = list(ours["agents"])
+    try:
         storage = minari_dataset.storage
         indices = range(storage.total_episodes)
         raw = list(storage.get_episodes(indices))
@@ -462,14 +550,20 @@ def read_dataset(dataset_id: str, root: str | os.PathLike | None = None) -> Mult
     def cat(parts: list[np.ndarray]) -> np.ndarray:
         return np.concatenate(parts) if parts else np.empty(0)
 
-    obs_space = minari_dataset.observation_space
-    act_space = minari_dataset.action_space
     states = [ep["infos"][ours["state_key"]] for ep in raw]
     lengths = [len(ep["rewards"]) for ep in raw]
-    actions = {a: cat([ep["actions"][a] for ep in raw]) for a in agents}
-    _check_actions(dataset_id, actions, {a: act_space[a] for a in agents})
-    episode_starts = np.concatenate([[0], np.cumsum(lengths)]).astype(np.int64)
-    masks = next_masks = None
+    arrays = {
+        "rewards": cat([ep["rewards"] for ep in raw]),
+        "terminations": cat([ep["terminations"] for ep in raw]).astype(bool),
+        "truncations": cat([ep["truncations"] for ep in raw]).astype(bool),
+        "states": cat([s[:-1] for s in states]),
+        "next_states": cat([s[1:] for s in states]),
+        "episode_starts": np.concatenate([[0], np.cumsum(lengths)]).astype(np.int64),
+    }
+    for i, a in enumerate(agents):
+        arrays[f"observations.{i}"] = cat([ep["observations"][a][:-1] for ep in raw])
+        arrays[f"next_observations.{i}"] = cat([ep["observations"][a][1:] for ep in raw])
+        arrays[f"actions.{i}"] = cat([ep["actions"][a] for ep in raw])
     if ours.get("action_mask_key") is not None:
         key = ours["action_mask_key"]
         try:
@@ -482,27 +576,13 @@ def read_dataset(dataset_id: str, root: str | os.PathLike | None = None) -> Mult
         short = [i for i, (m, n) in enumerate(zip(stored, lengths, strict=True)) if any(len(v) != n + 1 for v in m.values())]
         if short:
             raise DatasetCorruptedError(f"{dataset_id}: episode {short[0]}'s action masks do not have one row per observation")
-        masks = {a: cat([m[a][:-1] for m in stored]).astype(bool) for a in agents}
-        next_masks = {a: cat([m[a][1:] for m in stored]).astype(bool) for a in agents}
-        _check_action_masks(dataset_id, actions, masks, {a: act_space[a] for a in agents}, episode_starts)
-    return MultiAgentDataset(
-        dataset_id=dataset_id,
-        agents=agents,
-        observation_spaces={a: obs_space[a] for a in agents},
-        action_spaces={a: act_space[a] for a in agents},
-        state_space=deserialize_space(ours["state_space"]),
-        observations={a: cat([ep["observations"][a][:-1] for ep in raw]) for a in agents},
-        actions=actions,
-        rewards=cat([ep["rewards"] for ep in raw]),  # as Minari stores them (float64); batches cast to float32 for torch
-        next_observations={a: cat([ep["observations"][a][1:] for ep in raw]) for a in agents},
-        terminations=cat([ep["terminations"] for ep in raw]).astype(bool),
-        truncations=cat([ep["truncations"] for ep in raw]).astype(bool),
-        states=cat([s[:-1] for s in states]),
-        next_states=cat([s[1:] for s in states]),
-        episode_starts=episode_starts,
-        episode_seeds=[None if s is None else int(s) for s in seeds],
-        episode_behavior={a: list(v) for a, v in ours["episode_behavior"].items()},
-        metadata=metadata,
-        action_masks=masks,
-        next_action_masks=next_masks,
-    )
+        for i, a in enumerate(agents):
+            arrays[f"action_masks.{i}"] = cat([m[a][:-1] for m in stored]).astype(bool)
+            arrays[f"next_action_masks.{i}"] = cat([m[a][1:] for m in stored]).astype(bool)
+    if ours.get("agent_rewards_key") is not None:
+        try:
+            for i, a in enumerate(agents):
+                arrays[f"agent_rewards.{i}"] = cat([np.asarray(ep["infos"][ours["agent_rewards_key"]][a])[1:] for ep in raw])
+        except (KeyError, TypeError):
+            raise DatasetCorruptedError(f"{dataset_id}: its metadata records each agent's rewards but an episode lacks them") from None
+    return arrays, seeds
