@@ -35,14 +35,6 @@ def blocks(page: Path) -> list[tuple[str, str | None]]:
 
 
 RUNNABLE = [page for page in PAGES if any(reason is None for _, reason in blocks(page))]
-# Pages of other authors whose examples cannot run as they stand, until those authors mark them `<!-- norun: REASON -->`.
-UNMARKED = {"og-marl.md": "its examples read an OG-MARL vault that is not on disk, with the vault extra"}
-CASES = [
-    pytest.param(page, marks=pytest.mark.xfail(reason=UNMARKED[str(page.relative_to(DOCS))], strict=True))
-    if str(page.relative_to(DOCS)) in UNMARKED
-    else page
-    for page in RUNNABLE
-]
 
 
 @pytest.fixture(scope="module")
@@ -50,7 +42,7 @@ def datasets_root(tmp_path_factory):
     return tmp_path_factory.mktemp("docs-minari")
 
 
-@pytest.mark.parametrize("page", CASES, ids=[str(p.relative_to(DOCS)) for p in RUNNABLE])
+@pytest.mark.parametrize("page", RUNNABLE, ids=[str(p.relative_to(DOCS)) for p in RUNNABLE])
 def test_page_examples_run(page, datasets_root, tmp_path, monkeypatch, capsys):
     monkeypatch.setenv("MINARI_DATASETS_PATH", str(datasets_root))
     monkeypatch.chdir(tmp_path)
