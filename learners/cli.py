@@ -85,6 +85,7 @@ def register_commands(app: typer.Typer) -> None:
         keep_freed_memory()  # a training process: reuse freed tensors instead of faulting them in again
         try:
             flags = {"steps": steps, "batch_size": batch_size, "eval_every": eval_every, "eval_episodes": eval_episodes}
+            check_count("--seed", seed, 0)
             settings = resolve_run_settings(preset, config_file, hyper, {k: v for k, v in flags.items() if v is not None})
             dataset = ma_offline_envs.load_dataset(dataset_id, seed=dataset_seed, root=root)
             preset_kw = {"preset": settings["preset"]} if settings["preset"] else {}
@@ -176,6 +177,12 @@ def register_commands(app: typer.Typer) -> None:
         import learners
 
         torch.set_num_threads(1)
+        for name, value, minimum in (("--episodes", episodes, 1), ("--seed", seed, 0), ("--every", every, 1)):
+            check_count(name, value, minimum)
+        if fps is not None and not fps > 0:
+            raise ValueError(f"--fps must be positive, got {fps}")
+        if device is not None:
+            check_device(device)
         run = learners.read_run(run_dir, device=device, root=root, progress=True)
         options = {"fps": fps, "every": every, "camera": camera, "width": width, "height": height}
         options = {k: v for k, v in options.items() if v is not None}
@@ -239,7 +246,7 @@ def register_commands(app: typer.Typer) -> None:
     ) -> None:
         """The paper's Table 2: learners x datasets x seeds, curves, raw and normalized tables; resumable."""
         from learners.experiments.runs import RunsFailed
-        from learners.experiments.sweep import LEARNERS, MEDIUM_EXPERT, SweepConfig, markdown_table, run_sweep
+        from learners.experiments.sweep import LEARNERS, MEDIUM_EXPERT, SweepConfig, SweepInterrupted, markdown_table, run_sweep
 
         datasets = tuple(dataset) if dataset else MEDIUM_EXPERT
         try:
@@ -266,6 +273,9 @@ def register_commands(app: typer.Typer) -> None:
         except RunsFailed as err:
             console.print(f"[bold red]error:[/] {escape(str(err))}; the finished runs' tables are in {out}", soft_wrap=True)
             raise typer.Exit(1) from None
+        except SweepInterrupted as err:
+            console.print(f"[bold red]error:[/] {escape(str(err))}", soft_wrap=True)
+            raise typer.Exit(130) from None
         from rich.markdown import Markdown  # here, not at the top: `ma-offline --help` starts without it
 
         console.print(Markdown(markdown_table(results, config)))
@@ -426,7 +436,47 @@ def resolve_run_settings(preset: str | None, config_file: Path | None, hyper: st
     file_train.pop("seed", None)  # the seed comes from --seed
     train |= file_train | train_flags
     hyperparameters = dict(from_file.get("hyperparameters", {})) | (json.loads(hyper) if hyper else {})
+    check_settings(train, hyperparameters)
     return {"preset": chosen, "train": train, "hyperparameters": hyperparameters}
+
+
+COUNTS = {"steps": 1, "batch_size": 1, "eval_every": 1, "eval_episodes": 1, "eval_seed": 0}  # training settings and their minimum
+
+
+def check_count(name: str, value: Any, minimum: int = 1) -> None:
+    """An integer (not a bool, nor a float such as 5.5) of at least `minimum`, else a ValueError that names the setting."""
+    if isinstance(value, bool) or not isinstance(value, int) or value < minimum:
+        raise ValueError(f"{name} must be an integer of at least {minimum}, got {value!r}")
+
+
+def check_device(device: Any) -> None:
+    """A device that torch knows and this machine has ('auto', 'cpu', 'cuda', 'cuda:N', 'mps'), else a ValueError."""
+    import torch
+
+    if device == "auto":
+        return
+    try:
+        parsed = torch.device(device)
+    except (RuntimeError, TypeError) as err:
+        raise ValueError(f"device {device!r} is not a device: use 'auto', 'cpu', 'cuda' or 'cuda:N' ({err})") from None
+    if parsed.type == "cuda" and (not torch.cuda.is_available() or (parsed.index or 0) >= torch.cuda.device_count()):
+        raise ValueError(f"device {device!r}: this machine has {torch.cuda.device_count()} CUDA device(s) torch can use; use 'cpu'")
+    if parsed.type == "mps" and not torch.backends.mps.is_available():
+        raise ValueError(f"device {device!r}: MPS is not available on this machine; use 'cpu'")
+
+
+def check_settings(train: dict[str, Any], hyperparameters: dict[str, Any]) -> None:
+    """Training settings and the common hyperparameters, checked before anything is loaded or trained."""
+    for name, minimum in COUNTS.items():
+        if name in train:
+            check_count(name, train[name], minimum)
+    hidden = hyperparameters.get("hidden")
+    if hidden is not None and (not isinstance(hidden, list) or not hidden):
+        raise ValueError(f"hidden must be a list of layer widths (positive integers), got {hidden!r}")
+    for width in hidden or []:
+        check_count("hidden's widths", width)
+    if "device" in hyperparameters:
+        check_device(hyperparameters["device"])
 
 
 def run_and_report(out: Path, videos: bool = False, compact: bool = False, **settings: Any) -> None:

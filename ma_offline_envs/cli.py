@@ -233,6 +233,10 @@ def render(
     """Replay a dataset episode in its environment and save a video or a filmstrip (frames are streamed, not kept)."""
     from ma_offline_envs.replay import ReplayView, pick_episode, render_episode
 
+    if episode is not None and episode < 0:  # Python's negative index would render another episode without a word
+        fail(f"--episode must be 0 or more, got {episode}")
+    if fps is not None and not fps > 0:
+        fail(f"--fps must be positive, got {fps}")
     view = ReplayView(every=every, max_steps=max_steps, camera=camera, width=width, height=height, shadows=shadows, label=label)
     dataset = ma_offline_envs.load_dataset(dataset_id, seed=seed, root=root)
     index = pick_episode(dataset, pick) if episode is None else episode

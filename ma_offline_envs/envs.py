@@ -9,6 +9,7 @@ from typing import Any
 
 import numpy as np
 from gymnasium import spaces
+from pettingzoo.utils.wrappers import BaseWrapper
 
 TRUSTED_MODULES_VARIABLE = "MA_OFFLINE_TRUSTED_MODULES"  # comma-separated modules whose callables may make environments
 
@@ -145,21 +146,25 @@ class ActionChecker:
             extra = [a for a in actions if a not in acting]
             raise ValueError(f"actions are needed for exactly the acting agents {acting}; missing {missing}, not acting {extra}")
         for agent, action in actions.items():
-            bounds = self._bounds.get(agent)
-            if bounds is None:
-                self._check_discrete(agent, action)
-                continue
-            values = action if type(action) is np.ndarray else np.asarray(action)
-            if values.shape != bounds[0] or values.dtype.kind not in "fiu":
+            self.check_action(agent, action)
+
+    def check_action(self, agent: str, action: Any) -> None:
+        """Raise `ValueError`, naming `agent`, if `action` is not a valid action of its space."""
+        bounds = self._bounds.get(agent)
+        if bounds is None:
+            self._check_discrete(agent, action)
+            return
+        values = action if type(action) is np.ndarray else np.asarray(action)
+        if values.shape != bounds[0] or values.dtype.kind not in "fiu":
+            raise ValueError(
+                f"{agent}'s action has shape {values.shape} and dtype {values.dtype}; its action space "
+                f"{self.action_spaces[agent]} needs numbers of shape {bounds[0]}"
+            )
+        for value, (low, high) in zip(values.ravel().tolist(), bounds[1], strict=True):
+            if not low <= value <= high:  # NaN fails too
                 raise ValueError(
-                    f"{agent}'s action has shape {values.shape} and dtype {values.dtype}; its action space "
-                    f"{self.action_spaces[agent]} needs numbers of shape {bounds[0]}"
+                    f"{agent}'s action {values.tolist()} is not finite or lies outside its action space {self.action_spaces[agent]}"
                 )
-            for value, (low, high) in zip(values.ravel().tolist(), bounds[1], strict=True):
-                if not low <= value <= high:  # NaN fails too
-                    raise ValueError(
-                        f"{agent}'s action {values.tolist()} is not finite or lies outside its action space {self.action_spaces[agent]}"
-                    )
 
     def _check_discrete(self, agent: str, action: Any) -> None:
         space = self.action_spaces[agent]
@@ -170,3 +175,22 @@ class ActionChecker:
             raise ValueError(f"{agent}'s action {action!r} ({type(action).__name__}) is not an integer of its action space {space}")
         if not space.contains(action):
             raise ValueError(f"{agent}'s action {action!r} lies outside its action space {space}")
+
+
+class CheckedActionsWrapper(BaseWrapper):
+    """The AEC view's action check, with `ActionChecker`'s errors: a `ValueError` that names the agent.
+
+    It replaces PettingZoo's `AssertOutOfBoundsWrapper`, whose bare ``assert`` ``python -O`` removes. A done
+    agent steps with None, as PettingZoo's AEC API has it.
+    """
+
+    def __init__(self, env: Any):
+        super().__init__(env)
+        self._checker = ActionChecker({agent: env.action_space(agent) for agent in env.possible_agents})
+
+    def step(self, action: Any) -> None:
+        agent = self.agent_selection
+        done = self.terminations.get(agent, False) or self.truncations.get(agent, False)
+        if not (action is None and done):
+            self._checker.check_action(agent, action)
+        super().step(action)

@@ -13,6 +13,7 @@ from __future__ import annotations
 import hashlib
 import io
 import os
+import pickle
 from pathlib import Path
 from typing import Any
 
@@ -24,7 +25,28 @@ FORMAT = "ma-offline-learner-checkpoint/2"  # 2: the state is checksummed
 
 
 class CheckpointError(ValueError):
-    """A checkpoint cannot be read or does not fit the learner."""
+    """A checkpoint cannot be read or written, or does not fit the learner."""
+
+
+def _reason(err: Exception) -> str:
+    """Why `torch.load` failed, in one line: for a `weights_only` refusal its own reason, without its advice to load anyway."""
+    lines = [line.strip() for line in str(err).splitlines() if line.strip()] or [type(err).__name__]
+    if "Weights only load failed" not in lines[0]:
+        return lines[0]
+    reasons = [line for line in lines[1:] if not line.startswith(("Check the documentation", "Please file an issue"))]
+    return reasons[0] if reasons else "refused by weights_only loading"
+
+
+def _refused_object(err: Exception) -> bool:
+    """Whether `torch.load(weights_only=True)` stopped at an object it does not allow (not at a damaged file)."""
+    return isinstance(err, pickle.UnpicklingError) and "Weights only load failed" in str(err) and "GLOBAL" in str(err)
+
+
+def _not_ours(path: Path) -> CheckpointError:
+    """The refusal of a file that `weights_only` loading stops at: it holds objects a checkpoint of this package never holds."""
+    return CheckpointError(
+        f"{path} is not a checkpoint of this package (it holds other objects than tensors and numbers; nothing in it was run)"
+    )
 
 
 def save_checkpoint(path: str | os.PathLike, learner_name: str, state: dict[str, Any]) -> Path:
@@ -39,8 +61,11 @@ def save_checkpoint(path: str | os.PathLike, learner_name: str, state: dict[str,
         "sha256": hashlib.sha256(blob).hexdigest(),
         "state": torch.frombuffer(blob, dtype=torch.uint8) if len(blob) else torch.empty(0, dtype=torch.uint8),
     }
-    with atomic_path(path) as tmp:
-        torch.save(payload, tmp)
+    try:
+        with atomic_path(path) as tmp:
+            torch.save(payload, tmp)
+    except (OSError, RuntimeError) as err:  # torch reports a full disk as a RuntimeError of its zip writer
+        raise CheckpointError(f"cannot write the checkpoint {path}: {err}; the previous checkpoint is kept") from None
     return path
 
 
@@ -52,7 +77,9 @@ def load_checkpoint(path: str | os.PathLike, learner_name: str) -> dict[str, Any
     try:
         payload = torch.load(path, map_location="cpu", weights_only=True)
     except Exception as err:  # torch raises several types for damaged files
-        raise CheckpointError(f"{path} is not a readable checkpoint (truncated or corrupted?): {err}; {retrain}") from None
+        if _refused_object(err):  # torch's advice to load it anyway is not ours to pass on
+            raise _not_ours(path) from None
+        raise CheckpointError(f"{path} is not a readable checkpoint (truncated or corrupted?): {_reason(err)}; {retrain}") from None
     if not isinstance(payload, dict) or payload.get("format") != FORMAT:
         raise CheckpointError(f"{path} is not a learner checkpoint of this version of the project; {retrain}")
     if payload.get("learner") != learner_name:
@@ -66,7 +93,9 @@ def load_checkpoint(path: str | os.PathLike, learner_name: str) -> dict[str, Any
     try:
         return torch.load(io.BytesIO(data), map_location="cpu", weights_only=True)
     except Exception as err:
-        raise CheckpointError(f"{path} holds an unreadable state: {err}; {retrain}") from None
+        if _refused_object(err):
+            raise _not_ours(path) from None
+        raise CheckpointError(f"{path} holds an unreadable state: {_reason(err)}; {retrain}") from None
 
 
 def load_modules(modules: dict[str, torch.nn.Module | torch.optim.Optimizer], state: dict[str, Any], source: str = "checkpoint") -> None:

@@ -99,6 +99,29 @@ def _read_config(folder: Path) -> dict[str, Any]:
     return config
 
 
+def _same_dataset(folder: Path, identity: dict[str, Any], metadata: dict[str, Any]) -> None:
+    """Refuse a run whose dataset changed since training: its data, or its environment's arguments and spaces.
+
+    The run records the data file's sha256 (``dataset_sha256``) and, where its version records it, the metadata
+    manifest's (``dataset_manifest_sha256``: a re-creation with other environment arguments can keep the same data).
+    """
+    checksum = metadata.get("ma_offline_envs", {}).get("checksum", {})
+    changed = [
+        (what, recorded, checksum.get(key))
+        for what, field, key in (("data", "dataset_sha256", "digest"), ("metadata", "dataset_manifest_sha256", "metadata_digest"))
+        if (recorded := identity.get(field)) is not None and recorded != checksum.get(key)
+    ]
+    if changed:
+        dataset_id = identity["dataset"]
+        what, recorded, current = changed[0]
+        raise RunFolderError(
+            f"{folder} was trained on {dataset_id} with {what} sha256 {recorded[:12]}, but {dataset_id} on disk has {str(current)[:12]} "
+            "now (rebuilt or re-created since): the learner would be evaluated on something else; rebuild the dataset it was "
+            f"trained on (`ma-offline build {dataset_id} --force` for a recipe's dataset, `ma-offline create` with the same "
+            "arguments and seed for your own) or train again"
+        )
+
+
 def _hyperparameters(config: dict[str, Any]) -> dict[str, Any]:
     """The factory's keyword arguments as the run was made: the command's preset and hyperparameters where recorded
     (ma-offline train, sweep), else the learner's recorded config (learners.train without run_config)."""
@@ -132,6 +155,7 @@ def read_run(run_dir: str | os.PathLike, *, device: str | None = None, root: str
     if state["run"] != identity:
         raise RunFolderError(f"{folder}: {CONFIG} and {CHECKPOINT} are of different runs (a folder edited by hand?)")
     spec, metadata = _dataset_spec(identity["dataset"], root, progress)
+    _same_dataset(folder, identity, metadata)
     env_id = metadata.get("ma_offline_envs", {}).get("pettingzoo_env_id")
     if not env_id:
         raise RunFolderError(f"{identity['dataset']} does not record its PettingZoo environment: nowhere to run the learner")

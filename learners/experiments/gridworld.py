@@ -30,7 +30,8 @@ from pathlib import Path
 from typing import Any
 
 from learners.common.training import TrainConfig
-from learners.experiments.runs import Run, execute_all, plot_curves, slug, versions
+from learners.experiments.runs import Run, execute_all, output, plot_curves, slug, versions
+from ma_offline_envs.data.files import atomic_path, write_atomic
 
 VARIANTS: dict[str, tuple[str, dict[str, Any]]] = {  # in the order a budget-cut comparison runs them
     "CAST-BCQ": ("cast-bcq", {}),  # partners="policy", Algorithm 1 line 5's candidates: the paper's letter
@@ -115,7 +116,7 @@ def run_comparison(
     """Train every variant on every part; write results.csv, results.md and curves-<part>.png."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    (out / "comparison.json").write_text(json.dumps({"config": asdict(config), "versions": versions()}, indent=2))
+    write_atomic(output(out, "comparison.json"), json.dumps({"config": asdict(config), "versions": versions()}, indent=2))
     runs = planned_runs(out, config)
     results = [
         {**result, "dataset_seed": run.dataset_seed}
@@ -129,19 +130,28 @@ def run_comparison(
 
 
 def finished_results(out_dir: str | os.PathLike, config: ComparisonConfig) -> list[dict[str, Any]]:
-    """The planned runs that already finished all `steps`, read back from their progress.csv, without training.
+    """The planned runs that already finished all `steps`, read back from their checkpoints, without training.
 
-    For a comparison cut short: tables of what ran (each table says how many runs it counts).
+    For a comparison cut short: tables of what ran (each table says how many runs it counts). The history comes
+    from each run's checkpoint, whose sha256 is checked, not from progress.csv (a log anyone can edit); a
+    checkpoint that fails its check, or holds another run, is a `CheckpointError` naming it.
     """
     import ma_offline_envs
+    from learners.common.checkpoint import CheckpointError, load_checkpoint
 
     results = []
     for run in planned_runs(Path(out_dir), config):
-        progress = Path(run.out_dir) / "progress.csv"
-        if not progress.exists():
+        checkpoint = Path(run.out_dir) / "checkpoint.pt"
+        if not checkpoint.exists():
             continue
-        with open(progress, newline="") as f:
-            rows = list(csv.DictReader(f))
+        state = load_checkpoint(checkpoint, run.learner)
+        identity = state.get("run", {})
+        if identity.get("seed") != run.seed or identity.get("learner") != run.learner:
+            raise CheckpointError(
+                f"{checkpoint} holds another run ({identity.get('learner')!r}, seed {identity.get('seed')!r}) "
+                f"than the planned {run.label}, seed {run.seed}"
+            )
+        rows = list(state.get("history", []))
         if not rows or int(rows[-1]["step"]) != config.steps:
             continue
         dataset = ma_offline_envs.load_dataset(run.dataset_id, seed=run.dataset_seed, progress=False)
@@ -293,7 +303,7 @@ def balanced_table(results: list[dict[str, Any]], part: str, rows: list[dict[str
 
 
 def write_results(out: Path, results: list[dict[str, Any]], config: ComparisonConfig) -> None:
-    with open(out / "results.csv", "w", newline="") as f:
+    with atomic_path(output(out, "results.csv")) as tmp, open(tmp, "w", newline="") as f:
         writer = csv.writer(f)
         writer.writerow(
             ["part", "variant", "dataset_seed", "seed", "dataset", "goal_episodes", "final_return", "final_success", "curve_success"]
@@ -311,7 +321,7 @@ def write_results(out: Path, results: list[dict[str, Any]], config: ComparisonCo
                 r["final_success"],
             ]
             writer.writerow([*row, curve])
-    (out / "results.md").write_text(markdown_tables(results, config))
+    write_atomic(output(out, "results.md"), markdown_tables(results, config))
     for part in config.parts:
         mine = [r for r in results if r["group"] == part]
-        plot_curves(out / f"curves-{part}.png", mine, list(config.variants), title=f"{PARTS[part][0]} ({part})")
+        plot_curves(output(out, f"curves-{part}.png"), mine, list(config.variants), title=f"{PARTS[part][0]} ({part})")

@@ -195,8 +195,21 @@ def _outcomes(runs: list[Run], workers: int, backend: str, ray_options: dict[str
     elif workers <= 1:
         yield from map(_attempt, runs)
     else:
-        with ProcessPoolExecutor(max_workers=workers, initializer=die_with_parent) as pool:
+        pool = ProcessPoolExecutor(max_workers=workers, initializer=die_with_parent)
+        try:
             yield from pool.map(_attempt, runs)
+        finally:  # Ctrl-C included: end at once instead of training the queued runs (checkpoints resume the running ones)
+            stop_pool(pool)
+
+
+def stop_pool(pool: ProcessPoolExecutor) -> None:
+    """Cancel a pool's queued runs and end its workers now (a worker that got Ctrl-C itself would take the next run)."""
+    workers = list((getattr(pool, "_processes", None) or {}).values())
+    pool.shutdown(wait=False, cancel_futures=True)
+    for process in workers:
+        process.terminate()
+    for process in workers:
+        process.join(timeout=5)
 
 
 def versions() -> dict[str, str]:
@@ -207,6 +220,13 @@ def versions() -> dict[str, str]:
         except PackageNotFoundError:
             found[package] = "not installed"
     return found
+
+
+def output(out: Path, name: str) -> Path:
+    """A file of a study's output folder (tables, curves, videos), proven to lie inside it with no symbolic link on the way."""
+    from ma_offline_envs.data.files import contained
+
+    return contained(out / name, out, "the output folder")
 
 
 def plot_curves(path: Path, results: list[dict[str, Any]], labels: list[str], title: str, metric: str = "return") -> Path:

@@ -30,7 +30,8 @@ import numpy as np
 
 from learners.common.config import TRAIN_PRESETS
 from learners.common.training import TrainConfig
-from learners.experiments.runs import BACKENDS, Run, execute_all, plot_curves, slug, versions
+from learners.experiments.runs import BACKENDS, Run, execute_all, output, plot_curves, slug, versions
+from ma_offline_envs.data.files import atomic_path, write_atomic
 
 LEARNERS = {"cast-bcq": "CAST-BCQ", "bcq": "BCQ", "i-bcq": "I-BCQ", "mabcq": "MABCQ", "icq-ma": "ICQ-MA"}
 # opt-in (`--learner bc --learner iql ...`): the default sweep stays the paper's Table 2 set above
@@ -41,6 +42,10 @@ MEDIUM_EXPERT = (
     "mamujoco/hopper-3x1/medium-expert-v0",
     "mamujoco/walker2d-2x3/medium-expert-v0",
 )
+
+
+class SweepInterrupted(RuntimeError):
+    """Ctrl-C ended a sweep: its workers are ended, the finished runs' tables written; the same command resumes it."""
 
 
 @dataclass(frozen=True)
@@ -106,12 +111,19 @@ def run_sweep(out_dir: str | os.PathLike, config: SweepConfig, progress: bool = 
     out.mkdir(parents=True, exist_ok=True)
     command = shlex.join([Path(sys.argv[0]).name, *sys.argv[1:]])
     record = {"command": command, "config": asdict(config), "versions": versions()}
-    (out / "sweep.json").write_text(json.dumps(record, indent=2))
+    write_atomic(output(out, "sweep.json"), json.dumps(record, indent=2))
     results: list[dict[str, Any]] = []
     runs = planned_runs(out, config)
-    for result in execute_all(runs, config.workers, progress, title="sweep", backend=config.backend, ray_options=config.ray_options()):
-        results.append(result)
-        write_results(out, results, config, command)  # after every run: an interrupted sweep still leaves its tables
+    try:
+        for result in execute_all(runs, config.workers, progress, title="sweep", backend=config.backend, ray_options=config.ray_options()):
+            results.append(result)
+            write_results(out, results, config, command)  # after every run: an interrupted sweep still leaves its tables
+    except KeyboardInterrupt:  # the workers are ended by then (`execute_all`); say what finished and how to go on
+        write_results(out, results, config, command)
+        raise SweepInterrupted(
+            f"interrupted: {len(results)} of {len(runs)} runs finished (tables: {out / 'results.md'}); run the same command "
+            "again to resume: finished runs are not redone, interrupted ones go on from their last checkpoint"
+        ) from None
     if videos:
         from learners.experiments.videos import write_run_videos
 
@@ -188,14 +200,14 @@ def markdown_table(results: list[dict[str, Any]], config: SweepConfig) -> str:
 
 
 def write_results(out: Path, results: list[dict[str, Any]], config: SweepConfig, command: str) -> None:
-    with open(out / "results.csv", "w", newline="") as f:
+    with atomic_path(output(out, "results.csv")) as tmp, open(tmp, "w", newline="") as f:
         writer = csv.writer(f)
         writer.writerow(["dataset", "learner", "seed", "final_return", "final_normalized", "final_success"])
         for r in sorted(results, key=lambda r: (r["group"], r["label"], r["seed"])):
             writer.writerow([r["group"], r["label"], r["seed"], r["final_return"], r["final_normalized"], r.get("final_success", math.nan)])
     made_by = f"Made by `{command}` (seeds, configs and versions: `sweep.json`).\n\n"
-    (out / "results.md").write_text(made_by + markdown_table(results, config))
+    write_atomic(output(out, "results.md"), made_by + markdown_table(results, config))
     for dataset_id in config.datasets:
         labels = [label for label, _, _ in config.variants(dataset_id)]
         mine = [r for r in results if r["group"] == dataset_id]
-        plot_curves(out / f"curves-{slug(dataset_id)}.png", mine, labels, title=dataset_id, metric="normalized")
+        plot_curves(output(out, f"curves-{slug(dataset_id)}.png"), mine, labels, title=dataset_id, metric="normalized")

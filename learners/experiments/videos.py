@@ -11,7 +11,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from learners.experiments.runs import Run, slug
+from learners.experiments.runs import Run, output, slug
 
 
 def write_run_videos(runs: list[Run], out: str | Path, *, suffix: str = ".mp4", seed: int = 0, every: int = 1) -> list[Path]:
@@ -27,7 +27,7 @@ def write_run_videos(runs: list[Run], out: str | Path, *, suffix: str = ".mp4", 
         if not (Path(run.out_dir) / "checkpoint.pt").is_file():
             continue
         loaded = learners.read_run(run.out_dir, device="cpu")
-        path = out / f"video-{slug(group)}-{slug(label)}{suffix}"
+        path = output(out, f"video-{slug(group)}-{slug(label)}{suffix}")
         options = {"every": every, "label": f"{label}, step {loaded.step}"}
         learners.evaluate(
             loaded.learner, loaded.env_id, episodes=1, seed=seed, env_kwargs=loaded.env_kwargs, record=path, record_options=options

@@ -93,7 +93,7 @@ from pettingzoo.utils import wrappers
 from pettingzoo.utils.conversions import parallel_to_aec_wrapper
 
 from ma_offline_envs.cliff_nav.render import render_ansi, render_rgb
-from ma_offline_envs.envs import ActionChecker
+from ma_offline_envs.envs import ActionChecker, CheckedActionsWrapper
 
 AGENTS = ("agent_0", "agent_1")
 OBSERVATION_ENCODINGS = ("cell", "one_hot")
@@ -264,5 +264,5 @@ def raw_env(**kwargs: Any):
 def env(**kwargs: Any):
     """The AEC version, wrapped as PettingZoo's own environments are."""
     aec = raw_env(**kwargs)
-    aec = wrappers.AssertOutOfBoundsWrapper(aec)
+    aec = CheckedActionsWrapper(aec)  # a ValueError naming the agent, where PettingZoo asserts
     return wrappers.OrderEnforcingWrapper(aec)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import difflib
+import json
 import os
 import shutil
 from collections.abc import Callable
@@ -10,7 +11,6 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import gymnasium as gym
-import minari
 import numpy as np
 
 from ma_offline_envs.data import storage
@@ -35,13 +35,30 @@ class DatasetInfo:
 
 
 def local_dataset_ids(root: PathLike | None = None) -> list[str]:
-    """Local Minari datasets that carry our metadata."""
-    import warnings
+    """Local Minari datasets that carry our metadata, or whose metadata cannot be read (so that `doctor` reports them).
 
-    with storage._minari_root(storage.datasets_root(root)), warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        local = minari.list_local_datasets()
-    return sorted(i for i, meta in local.items() if storage.METADATA_KEY in meta)
+    Found as Minari lays them out (a folder with ``data/metadata.json``; hidden folders skipped, links not followed),
+    without Minari's own listing, which fails on a stray folder whose name is not a dataset ID.
+    """
+    base = storage.datasets_root(root)
+    found = []
+    for folder, subfolders, _ in os.walk(base):
+        subfolders[:] = sorted(name for name in subfolders if not name.startswith("."))
+        metadata_file = Path(folder) / "data" / "metadata.json"
+        if "data" not in subfolders or not metadata_file.is_file():
+            continue
+        subfolders[:] = []  # a dataset holds no datasets
+        dataset_id = Path(folder).relative_to(base).as_posix()
+        if not storage.DATASET_ID.fullmatch(dataset_id):
+            continue
+        try:
+            metadata = json.loads(metadata_file.read_text())
+        except (OSError, ValueError):
+            found.append(dataset_id)
+            continue
+        if not isinstance(metadata, dict) or storage.METADATA_KEY in metadata:
+            found.append(dataset_id)
+    return sorted(found)
 
 
 def list_datasets(root: PathLike | None = None) -> list[DatasetInfo]:
@@ -65,7 +82,7 @@ def _local_description(dataset_id: str, root: PathLike | None) -> str:
 
 def unknown(dataset_id: str, root: PathLike | None = None) -> UnknownDatasetError:
     """The error for an unknown ID, suggesting close IDs of the same namespace first (a typo rarely changes the task)."""
-    candidates = sorted(set(DATASETS) | set(local_dataset_ids(root)))
+    candidates = sorted((set(DATASETS) | set(local_dataset_ids(root))) - {dataset_id})  # never "X? Did you mean X?"
     namespace = dataset_id.rpartition("/")[0]
     same_namespace = [c for c in candidates if c.rpartition("/")[0] == namespace]
     close = difflib.get_close_matches(dataset_id, same_namespace, n=3, cutoff=0.6) or difflib.get_close_matches(
@@ -122,6 +139,11 @@ def build_dataset(
     recipe's variant for that seed (stored as ``<name>-seed<k>-vN``).
     """
     recipe, seed, target_id = _target(dataset_id, seed)
+    if recipe is None and storage.is_local(dataset_id, root):
+        raise UnknownDatasetError(
+            f"{dataset_id} is a dataset of your own, not one of a recipe: `build` makes recipes' datasets; "
+            "record it again with `ma-offline create ... --force`"
+        )
     if recipe is None:
         raise unknown(dataset_id, root)
     if storage.is_local(target_id, root) and not force:

@@ -12,6 +12,8 @@ from typing import Any
 from pettingzoo.utils import wrappers
 from pettingzoo.utils.conversions import parallel_to_aec_wrapper
 
+from ma_offline_envs.envs import CheckedActionsWrapper
+
 # Our maps. `unit_types` lists allies then enemies with SMAX's unit-type indices
 # (0 marine, 1 marauder, 2 stalker, 3 zealot, 4 zergling, 5 hydralisk); None: JaxMARL's own built-in scenario.
 MAPS: dict[str, dict[str, Any]] = {
@@ -58,7 +60,7 @@ def raw_env(map_name: str, **kwargs: Any):
 def env(map_name: str, **kwargs: Any):
     """The AEC version, wrapped as PettingZoo's own discrete environments are."""
     aec = raw_env(map_name, **kwargs)
-    aec = wrappers.AssertOutOfBoundsWrapper(aec)
+    aec = CheckedActionsWrapper(aec)  # a ValueError naming the agent, where PettingZoo asserts
     return wrappers.OrderEnforcingWrapper(aec)
 
 
