@@ -311,8 +311,8 @@ def test_doctor_verify_hashes_what_a_fingerprint_cannot_see(grid, hashes):
     raw[len(raw) // 2] ^= 0xFF
     path.write_bytes(bytes(raw))
     folder = storage.dataset_dir(grid)
-    digest = storage.read_metadata(grid)["ma_offline_envs"]["checksum"]["digest"]
-    verified.remember(folder, storage.datasets_root(), path, digest, verified.fingerprint(path))  # as if it had passed (bit rot)
+    key = storage.verification_key(storage.read_metadata(grid))
+    verified.remember(folder, storage.datasets_root(), path, key, verified.fingerprint(path))  # as if it had passed (bit rot)
     assert invoke("doctor").exit_code == 0  # trusts the remembered verification
     result = invoke("doctor", "--verify")
     assert result.exit_code == 1 and "checksum" in result.output

@@ -380,6 +380,12 @@ def read_metadata(dataset_id: str, root: str | os.PathLike | None = None) -> dic
     return metadata
 
 
+def verification_key(metadata: dict[str, Any]) -> str:
+    """What a remembered verification (and the arrays kept with it) holds for: the data file's and the metadata's digests."""
+    checksum = metadata.get(METADATA_KEY, {}).get("checksum", {})
+    return f"{checksum.get('digest')}:{checksum.get('metadata_digest')}"
+
+
 def check_dataset(dataset_id: str, root: str | os.PathLike | None = None, *, verify: bool = False) -> dict[str, Any]:
     """Validate version and checksum without loading the arrays; returns the metadata.
 
@@ -421,13 +427,13 @@ def check_dataset(dataset_id: str, root: str | os.PathLike | None = None, *, ver
             f"{dataset_id}: metadata.json fails its sha256 manifest (spaces, episode counts, reference scores, default actions "
             f"or behavior labels were edited); {rebuild}"
         )
-    folder, digest = dataset_dir(dataset_id, root), str(checksum.get("digest"))
-    if verify or not verified.remembered(folder, data_file, digest):  # hashed once, then again only when the file changes
+    folder, key = dataset_dir(dataset_id, root), verification_key(metadata)
+    if verify or not verified.remembered(folder, data_file, key):  # hashed once, then again only when the file changes
         before = verified.fingerprint(data_file)
-        if file_sha256(data_file) != digest:
+        if file_sha256(data_file) != checksum.get("digest"):
             verified.forget(folder, datasets_root(root))
             raise DatasetCorruptedError(f"{dataset_id}: {data_file} fails its sha256 checksum (truncated or modified); {rebuild}")
-        verified.remember(folder, datasets_root(root), data_file, digest, before)
+        verified.remember(folder, datasets_root(root), data_file, key, before)
     return metadata
 
 
@@ -488,17 +494,17 @@ def read_dataset(dataset_id: str, root: str | os.PathLike | None = None) -> Mult
     ours = metadata[METADATA_KEY]
     agents = list(ours["agents"])
     folder = dataset_dir(dataset_id, root)
-    data_file, digest = folder / "data" / DATA_FILE, str(ours["checksum"]["digest"])
+    data_file, key = folder / "data" / DATA_FILE, verification_key(metadata)
     try:
         minari_dataset = minari.MinariDataset(folder / "data")
     except (OSError, KeyError, ValueError, AssertionError) as err:
         raise DatasetCorruptedError(f"{dataset_id}: cannot read the HDF5 data ({err})") from None
     obs_space = minari_dataset.observation_space
     act_space = minari_dataset.action_space
-    kept = verified.cached_arrays(folder, data_file, digest)
+    kept = verified.cached_arrays(folder, data_file, key)
     if kept is None:
         arrays, seeds = _decode(dataset_id, minari_dataset, ours)
-        verified.cache_arrays(folder, datasets_root(root), data_file, digest, arrays, seeds)
+        verified.cache_arrays(folder, datasets_root(root), data_file, key, arrays, seeds)
     else:
         arrays, seeds = kept
 
