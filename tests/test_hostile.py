@@ -249,9 +249,6 @@ def test_8_evaluate_refuses_a_run_whose_dataset_was_re_created_with_other_data(t
     assert_one_line_error(invoke("evaluate", run, "--episodes", 1), "was trained on mine/ev-v0 with data sha256", "ma-offline create")
 
 
-@pytest.mark.xfail(
-    strict=True, reason="the run must record the dataset's manifest sha256 (dataset_manifest_sha256 in training.run_identity)"
-)
 def test_8_evaluate_refuses_a_run_whose_dataset_has_other_environment_arguments_only(tmp_path):
     run = _trained_run(tmp_path)
     changed = create("mine/ev-v0", "--force", "--env-kwarg", "goal=[0,3]", episodes=3)  # the same data file, another task

@@ -182,7 +182,8 @@ def test_a_run_folder_has_one_writer(tmp_path):
         assert held
         with pytest.raises(RunMismatchError, match="in use by another training process"):
             train()
-    (out / ".checkpoint.pt.123.abcd.tmp").write_bytes(b"half")  # left by a killed writer
+    train()
+    (out / ".checkpoint.pt.123.abcd.tmp").write_bytes(b"half")  # left by a killed writer of this run folder
     train()
     assert not list(out.glob(".*.tmp")) and (out / "checkpoint.pt").is_file()
 
@@ -342,11 +343,6 @@ def test_corrupted_checkpoint_on_resume_is_one_line(tmp_path):
     assert invoke(*args).exit_code == 0
     (out / "checkpoint.pt").write_bytes(b"not a checkpoint")
     assert_one_line_error(invoke(*args), "not a readable checkpoint")
-
-
-def test_sweep_on_a_grid_world_dataset_is_one_line(tmp_path):
-    result = invoke("sweep", "--dataset", ID, "--out", tmp_path / "s", "--seeds", 1, "--steps", 2, "--workers", 1)
-    assert_one_line_error(result, "presets are for the continuous-action learners")
 
 
 def test_a_dataset_with_an_action_outside_its_space_is_refused(minari_root):

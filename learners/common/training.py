@@ -131,6 +131,7 @@ def run_identity(learner: Any, dataset: MultiAgentDataset, config: TrainConfig, 
                 "hyperparameters": {k: v for k, v in hyperparameters.items() if k not in NOT_IDENTITY},
                 "dataset": dataset.dataset_id,
                 "dataset_sha256": ours.get("checksum", {}).get("digest"),
+                "dataset_manifest_sha256": ours.get("checksum", {}).get("metadata_digest"),  # the same data in another task
                 "dataset_seed": ours.get("recipe", {}).get("seed"),
                 "seed": config.seed,
                 "batch_size": config.batch_size,
@@ -176,7 +177,7 @@ def run_folder(out: Path) -> Iterator[None]:
     """
     if out.is_symlink() or (out.exists() and not out.is_dir()):
         raise RunMismatchError(f"{out} is not a folder (a link or a file); pass another --out")
-    if out.is_dir() and not (out / RUN_MARKER).is_file() and any(out.iterdir()):
+    if out.is_dir() and not (out / RUN_MARKER).is_file() and any(entry.name != LOCK for entry in out.iterdir()):
         raise RunMismatchError(f"{out} is not empty and is not a run folder of ma-offline; pass a new or empty --out")
     out.mkdir(parents=True, exist_ok=True)
     with try_lock(out / LOCK) as held:
