@@ -14,7 +14,8 @@ Included text has its headings moved below the last heading that precedes the
 comment. Links from a page to repository files outside ``docs/`` (results
 tables, learners/CONTRACT.md, figures) keep working on GitHub and on the site:
 each linked file is served under ``repo/<its path>``, and so is everything the
-linked Markdown files link to in turn.
+linked Markdown files link to in turn; their links back into ``docs/`` lead to
+the site's pages.
 """
 
 from __future__ import annotations
@@ -175,14 +176,16 @@ def on_files(files, config):
 
 
 def on_page_markdown(markdown, page, config, files):
-    """Expand the include comments, and point links to repository files at their copies under repo/."""
+    """Expand the include comments, and point every link to a repository file at where the site serves it: a file
+    outside docs/ under repo/<its path>, a page of docs/ at its own place (so a served repository file may link to it)."""
     source = Path(page.file.abs_src_path)
-    if not source.is_relative_to(DOCS):
-        return markdown  # a served repository file: its relative links already lead to the files served beside it
-    markdown = expand(markdown)
+    if source.is_relative_to(DOCS):
+        markdown = expand(markdown)
     here = posixpath.dirname(page.file.src_uri)
     for target, real, anchor in repo_links(markdown, source):
-        if outside_docs(real) and real.is_file():
-            new = posixpath.relpath(mounted_uri(real), here or ".") + (f"#{anchor}" if anchor else "")
-            markdown = markdown.replace(f"]({target})", f"]({new})")
+        if not real.is_file() or not real.is_relative_to(REPO):
+            continue  # left as written, and MkDocs reports it
+        served = mounted_uri(real) if outside_docs(real) else real.relative_to(DOCS).as_posix()
+        new = posixpath.relpath(served, here or ".") + (f"#{anchor}" if anchor else "")
+        markdown = markdown.replace(f"]({target})", f"]({new})")
     return markdown
