@@ -46,6 +46,7 @@ CHECKPOINT = "checkpoint.pt"
 PROGRESS = "progress.csv"
 LOCK = ".lock"
 RUN_MARKER = ".ma_offline_run"  # names a folder as a run folder of this package
+ERROR_LOG = "error.log"  # a failed run's traceback (`learners.experiments`), written before training may begin
 WRITTEN = (CHECKPOINT, PROGRESS, "config.json")  # the files whose temporaries a killed writer may leave
 CONTROLS = ("final", "all", "off")
 NOT_IDENTITY = ("device", "resolved_device")  # where a run computes, not what it computes
@@ -177,7 +178,7 @@ def run_folder(out: Path) -> Iterator[None]:
     """
     if out.is_symlink() or (out.exists() and not out.is_dir()):
         raise RunMismatchError(f"{out} is not a folder (a link or a file); pass another --out")
-    if out.is_dir() and not (out / RUN_MARKER).is_file() and any(entry.name != LOCK for entry in out.iterdir()):
+    if out.is_dir() and not (out / RUN_MARKER).is_file() and any(entry.name not in (LOCK, ERROR_LOG) for entry in out.iterdir()):
         raise RunMismatchError(f"{out} is not empty and is not a run folder of ma-offline; pass a new or empty --out")
     out.mkdir(parents=True, exist_ok=True)
     with try_lock(out / LOCK) as held:

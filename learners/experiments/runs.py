@@ -8,7 +8,6 @@ whose checkpoint is at its last step returns its history at once.
 from __future__ import annotations
 
 import ctypes
-import functools
 import math
 import os
 import signal
@@ -25,13 +24,12 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from learners.common.training import TrainConfig
+from learners.common.training import ERROR_LOG, TrainConfig
 
 if TYPE_CHECKING:
     from ma_offline_envs import MultiAgentDataset
 
 PR_SET_PDEATHSIG = 1  # prctl option, <linux/prctl.h>
-ERROR_LOG = "error.log"
 BACKENDS = ("local", "ray")
 
 
@@ -52,9 +50,10 @@ def slug(text: str) -> str:
     return "".join(c if c.isalnum() or c in "-_." else "-" for c in text.lower().replace(" ", "-")).strip("-").replace("--", "-")
 
 
-@functools.lru_cache(maxsize=1)
 def _dataset(dataset_id: str, seed: int | None) -> MultiAgentDataset:
-    """The last dataset loaded in this process: runs come dataset by dataset, and a 1M-transition read takes seconds."""
+    """The run's dataset, opened afresh for every run: a verified dataset opens in a fraction of a second (its decoded
+    arrays are kept, `ma_offline_envs.data.verified`), and a dataset re-created or another datasets root is never mistaken
+    for the one an earlier run read."""
     import ma_offline_envs
 
     return ma_offline_envs.load_dataset(dataset_id, seed=seed, progress=False)
@@ -94,6 +93,9 @@ def execute(run: Run) -> dict[str, Any]:
         "final_normalized": normalized(history[-1]["return_mean"]),
         "final_success": history[-1]["success_rate"],
         "curve": [(row["step"], row["return_mean"], row["success_rate"], normalized(row["return_mean"])) for row in history],
+        "out_dir": run.out_dir,
+        "dataset_sha256": dataset.metadata.get("ma_offline_envs", {}).get("checksum", {}).get("digest"),
+        "history": history,  # every evaluation row, the learner's controls included
     }
 
 
