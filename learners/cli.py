@@ -61,6 +61,10 @@ def register_commands(app: typer.Typer) -> None:
         batch_size: Annotated[Optional[int], typer.Option(help="Transitions per update (default 128, or the preset's).")] = None,  # noqa: UP045
         eval_every: Annotated[Optional[int], typer.Option(help="Updates between evaluations (default 250, or the preset's).")] = None,  # noqa: UP045
         eval_episodes: Annotated[Optional[int], typer.Option(help="Evaluation episodes (default 10).")] = None,  # noqa: UP045
+        controls: Annotated[
+            Optional[str],  # noqa: UP045
+            typer.Option(help="The learner's controls (CAST-BCQ: vae_mode, joint_greedy): 'final' evaluations (default), 'all' or 'off'."),
+        ] = None,
         seed: Annotated[int, typer.Option(help="Learner and sampler seed.")] = 0,
         dataset_seed: Annotated[Optional[int], typer.Option(help="Dataset seed variant.")] = None,  # noqa: UP045
         root: Annotated[
@@ -85,6 +89,7 @@ def register_commands(app: typer.Typer) -> None:
         keep_freed_memory()  # a training process: reuse freed tensors instead of faulting them in again
         try:
             flags = {"steps": steps, "batch_size": batch_size, "eval_every": eval_every, "eval_episodes": eval_episodes}
+            flags["controls"] = controls
             check_count("--seed", seed, 0)
             settings = resolve_run_settings(preset, config_file, hyper, {k: v for k, v in flags.items() if v is not None})
             dataset = ma_offline_envs.load_dataset(dataset_id, seed=dataset_seed, root=root)
@@ -416,7 +421,7 @@ def default_run_dir(learner: str, dataset_id: str, seed: int, settings: dict) ->
     return Path("runs") / slug(learner) / slug(dataset_id) / name
 
 
-def resolve_run_settings(preset: str | None, config_file: Path | None, hyper: str | None, train_flags: dict[str, int]) -> dict:
+def resolve_run_settings(preset: str | None, config_file: Path | None, hyper: str | None, train_flags: dict[str, Any]) -> dict:
     """Preset, training settings and hyperparameters from, in rising priority: preset, config file, --hyper and flags."""
     from learners.common.config import TRAIN_PRESETS
 
