@@ -174,20 +174,23 @@ def report(records: list[dict[str, Any]]) -> str:
             continue
         seeds = sorted({r["dataset_seed"] for r in mine})
         goals = {r["dataset_seed"]: r["goal_episodes"] for r in mine}
+        planned_seeds = holding(part)
         lines += [
             f"## {part_name}: `{part.dataset_id}`",
             "",
-            f"Dataset seeds trained on (each holds a goal episode): {', '.join(f'{k} ({goals[k]} goal episodes)' for k in seeds)}.",
+            f"Planned: dataset seeds {', '.join(map(str, planned_seeds))} (of {part.dataset_seeds[0]}-{part.dataset_seeds[-1]}, those that "
+            f"hold a goal episode: no offline learner can find a goal its data never shows) x training seeds 0-{part.training_seeds - 1}.",
+            f"Dataset seeds with finished runs (goal episodes in each): {', '.join(f'{k} ({goals[k]})' for k in seeds)}.",
+            "",
+            f"| learner | runs | at {HALF} | at {TRAIN.steps} | held |",
+            "|---|---|---|---|---|",
         ]
-        if part_name == "random-100":
-            lines.append(f"Of dataset seeds 0-{max(part.dataset_seeds)}, the other {len(part.dataset_seeds) - len(seeds)} hold none.")
-        lines += ["", f"| learner | runs | at {HALF} | at {TRAIN.steps} | held |", "|---|---|---|---|---|"]
         for variant in part.variants:
             runs = [r for r in mine if r["variant"] == variant]
             if not runs:
                 lines.append(f"| {variant} | 0 | - | - | - |")
                 continue
-            planned_runs = len(holding(part)) * part.training_seeds
+            planned_runs = len(planned_seeds) * part.training_seeds
             rows = [(variant, "")]
             if VARIANTS[variant][0] == "cast-bcq":
                 rows += [(f"{variant}, joint-greedy", "joint_greedy_"), (f"{variant}, vae-mode", "vae_mode_")]
