@@ -35,6 +35,7 @@ import numpy as np
 
 from learners.common.training import TrainConfig
 from learners.experiments.bench import canonical_sha256
+from learners.experiments.gridworld import VARIANTS as COMPARISON_VARIANTS
 from learners.experiments.gridworld import goal_episodes, held
 from learners.experiments.runs import Run, execute_all, slug
 from ma_offline_envs.data.files import write_atomic
@@ -45,12 +46,8 @@ HALF = 1000
 VARIANTS: dict[str, tuple[str, dict[str, Any]]] = {
     "CAST-BCQ (joint)": ("cast-bcq", {"partners": "joint"}),
     "CAST-BCQ (policy)": ("cast-bcq", {"partners": "policy"}),
-    "BCQ (centralized)": ("bcq", {}),
-    "I-BCQ": ("i-bcq", {}),
-    "I-ICQ": ("i-icq", {}),
-    "CAST-BCQ w/o CSAA": ("cast-bcq", {"csaa": False}),
-    "CAST-BCQ w/o ST": ("cast-bcq", {"subteams": False}),
-    "CAST-BCQ w/o CD": ("cast-bcq", {"clipped_double_q": False}),
+    **{name: COMPARISON_VARIANTS[name] for name in ("BCQ (centralized)", "I-BCQ", "I-ICQ")},
+    **{name: COMPARISON_VARIANTS[name] for name in ("CAST-BCQ w/o CSAA", "CAST-BCQ w/o ST", "CAST-BCQ w/o CD")},
 }
 
 
