@@ -11,30 +11,14 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
-from typer.testing import CliRunner
+from test_reliability import assert_one_line_error, invoke  # the CLI helpers of the first attack set
 
 from ma_offline_envs import create_dataset, load_dataset
-from ma_offline_envs.cli import app
 from ma_offline_envs.data import storage
 from ma_offline_envs.data.files import UnsafePathError, contained
 from ma_offline_envs.envs import TRUSTED_MODULES_VARIABLE, UntrustedEnvironmentError, make_parallel_env, trust_modules
 
 ENV = "ma_offline_envs/cliff_nav-v0"
-runner = CliRunner()
-
-
-def invoke(*args):
-    return runner.invoke(app, [str(a) for a in args])
-
-
-def assert_one_line_error(result, *fragments):
-    """Exit code 1, an `error:` line, no traceback."""
-    assert result.exit_code == 1, result.output
-    assert "error:" in result.output and "Traceback" not in result.output, result.output
-    assert isinstance(result.exception, SystemExit), repr(result.exception)
-    text = " ".join(result.output.split())
-    for fragment in fragments:
-        assert fragment in text, result.output
 
 
 def create(dataset_id, *extra, episodes=2):
