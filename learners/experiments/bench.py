@@ -355,8 +355,10 @@ def run_benchmark(
     cells = pending_cells(protocol, store)[:max_runs]
     for cell in cells:
         protocol.train_config(cell.seed)  # a protocol this tree cannot train fails before any run starts
-    for dataset_id in dict.fromkeys(cell.dataset for cell in cells):
-        ma_offline_envs.load_dataset(dataset_id, progress=progress)  # build each one once, before workers read it
+    # Build the first runs' datasets here, once, so that two workers never build the same one; a later dataset is
+    # built by the first run that needs it (under the datasets root's lock) while the other core keeps training.
+    for dataset_id in dict.fromkeys(cell.dataset for cell in cells[: max(workers, 1)]):
+        ma_offline_envs.load_dataset(dataset_id, progress=progress)
     if workers <= 1:
         for cell in cells:
             yield (cell, *_attempt(protocol, cell, store, scratch))
