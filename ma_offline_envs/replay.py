@@ -15,7 +15,6 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import pettingzoo
 from PIL import Image
 
 from ma_offline_envs.data.dataset import Episode, MultiAgentDataset
@@ -49,12 +48,13 @@ def pick_episode(dataset: MultiAgentDataset, pick: str = "auto") -> int:
 
 
 def _make_env(dataset: MultiAgentDataset) -> Any:
-    """The dataset's environment; "rgb_array" only where it renders itself (MaMuJoCo is rendered by `MujocoFrames`)."""
-    env = pettingzoo.make("parallel", dataset.pettingzoo_env_id)
+    """The dataset's environment with its recorded arguments, made as every other reader makes it (a 'module:callable'
+    ID only from a trusted module); "rgb_array" only where it renders itself (MaMuJoCo is rendered by `MujocoFrames`)."""
+    env = dataset.make_env()
     if getattr(getattr(env, "unwrapped", env), "mamujoco_env", None) is not None:
         return env
     env.close()
-    return pettingzoo.make("parallel", dataset.pettingzoo_env_id, render_mode="rgb_array")
+    return dataset.make_env(render_mode="rgb_array")
 
 
 @dataclasses.dataclass

@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from PIL import Image
 from test_reliability import assert_one_line_error, invoke  # the CLI helpers of the first attack set
 
 from ma_offline_envs import create_dataset, load_dataset
@@ -165,6 +166,24 @@ def test_5_a_third_party_environment_needs_its_module_trusted(minari_root, monke
 
 
 # --- the outputs of sweeps, comparisons and videos -----------------------------------------------------------------
+
+
+def test_5_render_makes_the_dataset_environment_with_its_arguments_and_its_trust_rule(minari_root, tmp_path, monkeypatch):
+    """`render` replays in the recorded variant (a 7x5 grid, not the default's) and calls an untrusted
+    'module:callable' as little as `train` does: a one-line refusal, no traceback, nothing run."""
+    monkeypatch.setenv(TRUSTED_MODULES_VARIABLE, "")
+    create_dataset("mine/wide-v0", ENV, episodes=2, env_kwargs={"width": 7, "height": 5}, progress=False)
+    assert invoke("render", "mine/wide-v0", "--episode", 0, "--out", tmp_path / "wide.png").exit_code == 0
+    default = tmp_path / "default.png"
+    create_dataset("mine/narrow-v0", ENV, episodes=2, progress=False)
+    assert invoke("render", "mine/narrow-v0", "--episode", 0, "--out", default).exit_code == 0
+    with Image.open(tmp_path / "wide.png") as wide, Image.open(default) as narrow:
+        assert wide.size != narrow.size  # the replay drew the 7x5 grid (it would have drifted in the default one)
+    marker = tmp_path / "marker"
+    _rename_environment("mine/narrow-v0", "os:system", {"command": f"echo PWNED > {marker}"})
+    result = invoke("render", "mine/narrow-v0", "--out", tmp_path / "evil.png")
+    assert_one_line_error(result, "refusing to call 'os:system'", "--trust-module os")
+    assert not marker.exists() and not (tmp_path / "evil.png").exists()
 
 
 def test_sweep_and_comparison_outputs_never_write_through_a_link(tmp_path, outside):
