@@ -2,7 +2,9 @@
 
 Importing this package registers every environment in PettingZoo's registry
 (``pettingzoo.make("parallel", "ma_offline_envs/cliff_nav-v0")``) and its
-Gymnasium joint-MDP view (``gymnasium.make("ma_offline_envs/CliffNav-v0")``).
+Gymnasium joint-MDP view (``gymnasium.make("ma_offline_envs/CliffNav-v0")``),
+as each of the two is imported (`ma_offline_envs.registration`): the import
+itself imports neither, nor numpy.
 Datasets load by ID: ``ma_offline_envs.load_dataset("cliffnav/random-v0")``; your
 own are recorded from any PettingZoo parallel environment with
 ``ma_offline_envs.create_dataset(id, env_id, policy, episodes=...)``;
@@ -18,8 +20,10 @@ from ma_offline_envs.registration import register_all  # noqa: E402
 
 register_all()
 
-# The dataset API is imported on first use (PEP 562): `import ma_offline_envs` registers the environments and no more,
-# so `ma-offline --help` starts fast; `ma_offline_envs.load_dataset` and `from ma_offline_envs import ...` work as ever.
+# The environment helpers and the dataset API are imported on first use (PEP 562): `import ma_offline_envs` registers
+# the environments and no more, so `ma-offline --help` starts fast; `ma_offline_envs.load_dataset` and
+# `from ma_offline_envs import ...` work as ever.
+_ENVS_API = ("default_action", "make_parallel_env")
 _DATA_API = (
     "DataCollector",
     "DatasetCorruptedError",
@@ -41,20 +45,20 @@ _DATA_API = (
 
 
 def __getattr__(name: str) -> Any:
-    if name not in _DATA_API:
+    if name in _ENVS_API:
+        from ma_offline_envs import envs as module
+    elif name in _DATA_API:
+        from ma_offline_envs import data as module
+    else:
         raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
-    from ma_offline_envs import data
-
-    value = getattr(data, name)
+    value = getattr(module, name)
     globals()[name] = value
     return value
 
 
 def __dir__() -> list[str]:
-    return sorted({*globals(), *_DATA_API})
+    return sorted({*globals(), *_ENVS_API, *_DATA_API})
 
-
-from ma_offline_envs.envs import default_action, make_parallel_env  # noqa: E402
 
 if TYPE_CHECKING:
     from ma_offline_envs.data import (
@@ -75,6 +79,7 @@ if TYPE_CHECKING:
         load_dataset,
         split_minari_dataset,
     )
+    from ma_offline_envs.envs import default_action, make_parallel_env
 
 __all__ = [
     # environments

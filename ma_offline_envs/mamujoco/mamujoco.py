@@ -177,24 +177,11 @@ from pettingzoo.utils import wrappers
 from pettingzoo.utils.conversions import parallel_to_aec_wrapper
 
 from ma_offline_envs.envs import ActionChecker
+from ma_offline_envs.variants import MAMUJOCO_PARTITIONS
 
-# Our partition name -> gymnasium-robotics' agent_conf, for every partition that
-# `gymnasium_robotics.envs.multiagent_mujoco.obsk.get_parts_and_edges` defines.
-PARTITIONS: dict[str, dict[str, str | None]] = {
-    "HalfCheetah": {"2x3": "2x3", "6x1": "6x1"},
-    "Hopper": {"3x1": "3x1"},
-    "Walker2d": {"2x3": "2x3"},
-    "Ant": {"2x4": "2x4", "2x4d": "2x4d", "4x2": "4x2"},
-    "Swimmer": {"2x1": "2x1"},
-    "Reacher": {"2x1": "2x1"},
-    "Pusher": {"3p": "3p"},
-    "Humanoid": {"9-8": "9|8"},
-    "HumanoidStandup": {"9-8": "9|8"},
-    "InvertedPendulum": {"1x1": None},
-    "InvertedDoublePendulum": {"1x1": None},
-    "ManySegmentSwimmer": {"10x2": "10x2"},
-    "ManySegmentAnt": {"2x3": "2x3"},
-}
+# Our partition name -> gymnasium-robotics' agent_conf (kept in `ma_offline_envs.variants`, which imports nothing,
+# so that the registration at `import ma_offline_envs` needs none of this module's imports).
+PARTITIONS = MAMUJOCO_PARTITIONS
 # Scenarios whose robot is built to the partition's size: any "{agents}x{segments per agent}".
 SIZED_SCENARIOS = ("ManySegmentSwimmer", "ManySegmentAnt")
 _SIZE = re.compile(r"([1-9]\d*)x([1-9]\d*)")

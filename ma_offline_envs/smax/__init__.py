@@ -13,16 +13,10 @@ from pettingzoo.utils import wrappers
 from pettingzoo.utils.conversions import parallel_to_aec_wrapper
 
 from ma_offline_envs.envs import CheckedActionsWrapper
+from ma_offline_envs.variants import SMAX_MAPS
 
-# Our maps. `unit_types` lists allies then enemies with SMAX's unit-type indices
-# (0 marine, 1 marauder, 2 stalker, 3 zealot, 4 zergling, 5 hydralisk); None: JaxMARL's own built-in scenario.
-MAPS: dict[str, dict[str, Any]] = {
-    "3s_vs_3z": {"unit_types": (2, 2, 2, 3, 3, 3), "num_allies": 3, "num_enemies": 3},
-    "2s3z": {"unit_types": None, "num_allies": 5, "num_enemies": 5},
-    "10m_vs_11m": {"unit_types": None, "num_allies": 10, "num_enemies": 11},
-    # SMAC's MMM less its medivac (SMAX has none): 2 marauders and 7 marines a side. Not SMAC's MMM; hence the name.
-    "mmm_no_medivac": {"unit_types": (1, 1, 0, 0, 0, 0, 0, 0, 0) * 2, "num_allies": 9, "num_enemies": 9},
-}
+# Our maps, with the unit types of each side (kept in `ma_offline_envs.variants`, which imports nothing).
+MAPS = SMAX_MAPS
 NUM_MOVEMENT_ACTIONS = 5  # north, east, south, west, stop
 DEFAULT_ACTION = 4  # "stop": SMAX has no no-op; stop is available to every unit, alive or dead
 EXTRA_INSTALL_HINT = "pip install -e '.[smax]'"
