@@ -13,8 +13,6 @@ from rich.console import Console
 from rich.markup import escape
 from rich.table import Table
 
-from ma_offline_envs.envs import parse_env_kwargs  # one KEY=VALUE rule for `create` and `import-vault`
-
 console = Console()
 
 
@@ -140,6 +138,7 @@ def register_commands(app: typer.Typer) -> None:
         """Record a dataset of your own: any PettingZoo environment, a random or a trained policy."""
         import learners
         import ma_offline_envs
+        from ma_offline_envs.envs import parse_env_kwargs  # one KEY=VALUE rule for `create` and `import-vault`
 
         behavior = policy if policy == "random" else learners.load_run(Path(policy))
         dataset = ma_offline_envs.create_dataset(

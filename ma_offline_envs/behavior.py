@@ -20,9 +20,10 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from functools import cache
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-import numpy as np
+if TYPE_CHECKING:  # numpy is imported where it computes: the dataset recipes read this module's names at `ma-offline list`
+    import numpy as np
 
 POLICY_DIR = Path(__file__).resolve().parent / "policies"
 ACTION_NOISE_STD = 0.1  # std of the Gaussian noise added to the deterministic actor, before clipping to the bounds
@@ -71,6 +72,7 @@ class BehaviorPolicy:
 
     def mean_action(self, states: np.ndarray) -> np.ndarray:
         """tanh(mean(states)) in float64, shape (batch, action_dim); `states` is (batch, observation_dim)."""
+        import numpy as np
         import torch
 
         states = np.asarray(states, dtype=np.float64)
@@ -102,6 +104,8 @@ def add_action_noise(
     noise_std: float = ACTION_NOISE_STD,
 ) -> np.ndarray:
     """clip(mean + noise_std * N(0, 1), low, high) as float32; one generator per row or one for all rows."""
+    import numpy as np
+
     if noise_std < 0:
         raise ValueError(f"noise_std must be non-negative, got {noise_std}")
     if noise_std == 0:
@@ -117,6 +121,7 @@ def add_action_noise(
 
 def load_policy_file(path: str | Path, action_low: np.ndarray, action_high: np.ndarray, name: str | None = None) -> BehaviorPolicy:
     """An exported actor (``hidden.{i}.weight/bias``, ``mean.weight/bias``) from a safetensors file."""
+    import numpy as np
     from safetensors.torch import load_file
 
     tensors = load_file(str(path))

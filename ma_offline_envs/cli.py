@@ -2,8 +2,8 @@
 
 from __future__ import annotations
 
+import functools
 import os
-from importlib.metadata import entry_points
 from pathlib import Path
 from typing import Annotated, Optional
 
@@ -13,8 +13,7 @@ from rich.markup import escape
 from rich.table import Table
 from typer.core import TyperGroup
 
-import ma_offline_envs
-from ma_offline_envs.data.card import behavior_rows, card_rows
+import ma_offline_envs  # imports no Gymnasium, PettingZoo or numpy: each command imports what it needs, in its body
 from ma_offline_envs.data.errors import DatasetError
 
 console = Console()
@@ -26,7 +25,30 @@ class OneLineErrors(TyperGroup):
     """Every expected failure of a command (the project's errors, bad values, OS errors) as one `error:` line, exit code 1.
 
     The project's errors subclass ValueError (datasets, checkpoints, runs) or KeyError (unknown names).
+
+    The commands of other installed packages (`plugin_commands`) join when they are first needed: when the commands
+    are listed (``--help``, completion) or a name is not one of ours; ``ma-offline list`` and ``show`` start without them.
     """
+
+    def list_commands(self, ctx):  # noqa: ANN001, ANN201 - click's signature
+        self._add_plugin_commands()
+        return super().list_commands(ctx)
+
+    def get_command(self, ctx, cmd_name):  # noqa: ANN001, ANN201 - click's signature
+        command = super().get_command(ctx, cmd_name)
+        if command is None and self._add_plugin_commands():
+            command = super().get_command(ctx, cmd_name)
+        return command
+
+    def _add_plugin_commands(self) -> bool:
+        """Add the plugins' commands (once, after ours, never replacing one); whether this call added any."""
+        if getattr(self, "_plugins_added", False):
+            return False
+        self._plugins_added = True
+        new = {name: command for name, command in plugin_commands().items() if name not in self.commands}
+        for name, command in new.items():
+            self.add_command(command, name)
+        return bool(new)
 
     def invoke(self, ctx):  # noqa: ANN001, ANN201 - click's signature
         try:
@@ -62,7 +84,7 @@ def trust(
     ] = None,
 ) -> None:
     """Offline multi-agent RL environments and datasets."""
-    from ma_offline_envs.envs import trust_modules
+    from ma_offline_envs.trust import trust_modules
 
     trust_modules(*(trust_module or []))
 
@@ -85,6 +107,8 @@ def list_command(
 
 def card(dataset: ma_offline_envs.MultiAgentDataset) -> Table:
     """The dataset card: spaces, size, returns, behavior, provenance."""
+    from ma_offline_envs.data.card import behavior_rows, card_rows
+
     table = Table(title=dataset.dataset_id, show_header=False)
     table.add_column("field", style="bold")
     table.add_column("value", overflow="fold")
@@ -311,15 +335,19 @@ def export_vault_command(
 COMMANDS_GROUP = "ma_offline_envs.commands"
 
 
-def _add_plugin_commands() -> None:
+@functools.cache
+def plugin_commands() -> dict[str, typer.core.TyperCommand]:
     """Commands of other installed packages (the learners add train, sweep, demo, ...) through the entry-point group
-    ``ma_offline_envs.commands``: each entry point is a function that takes this Typer app. The environment package
-    itself imports none of them, so it stands alone."""
+    ``ma_offline_envs.commands``: each entry point is a function that takes a Typer app and adds its commands (and
+    command groups) to it; they join ``ma-offline`` after its own. The environment package itself imports none of
+    them, so it stands alone; and they are found only when needed (`OneLineErrors`): scanning the installed packages'
+    entry points and building the plugins' commands costs start-up time that ``list`` and ``show`` do without."""
+    from importlib.metadata import entry_points
+
+    plugins = typer.Typer()
     for entry_point in entry_points(group=COMMANDS_GROUP):
-        entry_point.load()(app)
-
-
-_add_plugin_commands()
+        entry_point.load()(plugins)
+    return dict(typer.main.get_group(plugins).commands)
 
 
 if __name__ == "__main__":

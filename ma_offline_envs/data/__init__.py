@@ -7,7 +7,8 @@ from typing import TYPE_CHECKING, Any
 
 # Imported on first use (PEP 562): the errors, the card or the storage alone do not import the rest (Minari, the recipes).
 _EXPORTS = {
-    **dict.fromkeys(("DatasetInfo", "build_dataset", "delete_dataset", "list_datasets", "load_dataset"), "api"),
+    **dict.fromkeys(("build_dataset", "delete_dataset", "load_dataset"), "api"),
+    **dict.fromkeys(("DatasetInfo", "list_datasets"), "listing"),  # without Minari or numpy: `ma-offline list` starts fast
     "DataCollector": "collect",
     "create_dataset": "create",
     **dict.fromkeys(("Episode", "MultiAgentDataset", "TorchBatch", "TransitionBatch"), "dataset"),
@@ -16,7 +17,7 @@ _EXPORTS = {
 }
 
 if TYPE_CHECKING:
-    from ma_offline_envs.data.api import DatasetInfo, build_dataset, delete_dataset, list_datasets, load_dataset
+    from ma_offline_envs.data.api import build_dataset, delete_dataset, load_dataset
     from ma_offline_envs.data.collect import DataCollector
     from ma_offline_envs.data.create import create_dataset
     from ma_offline_envs.data.dataset import Episode, MultiAgentDataset, TorchBatch, TransitionBatch
@@ -27,6 +28,7 @@ if TYPE_CHECKING:
         StaleDatasetError,
         UnknownDatasetError,
     )
+    from ma_offline_envs.data.listing import DatasetInfo, list_datasets
     from ma_offline_envs.data.split import split_minari_dataset
 
 

@@ -3,11 +3,9 @@
 from __future__ import annotations
 
 import difflib
-import json
 import os
 import shutil
 from collections.abc import Callable
-from dataclasses import dataclass
 from pathlib import Path
 
 import gymnasium as gym
@@ -15,69 +13,13 @@ import numpy as np
 
 from ma_offline_envs.data import storage
 from ma_offline_envs.data.dataset import MultiAgentDataset
-from ma_offline_envs.data.errors import DatasetCorruptedError, DatasetError, StaleDatasetError, UnknownDatasetError
+from ma_offline_envs.data.errors import DatasetCorruptedError, StaleDatasetError, UnknownDatasetError
+from ma_offline_envs.data.layout import local_dataset_ids
+from ma_offline_envs.data.listing import DatasetInfo, list_datasets  # noqa: F401 - re-exported: their old home
 from ma_offline_envs.data.locks import hold_lock
 from ma_offline_envs.data.recipes import DATASETS, Recipe, resolve
-from ma_offline_envs.envs import default_action
 
 PathLike = str | os.PathLike
-
-
-@dataclass(frozen=True)
-class DatasetInfo:
-    """A line of `list_datasets()`: a known recipe, a local dataset, or both."""
-
-    dataset_id: str
-    description: str
-    known: bool  # a recipe of this package can build it
-    local: bool  # it is on disk now
-    path: Path
-
-
-def local_dataset_ids(root: PathLike | None = None) -> list[str]:
-    """Local Minari datasets that carry our metadata, or whose metadata cannot be read (so that `doctor` reports them).
-
-    Found as Minari lays them out (a folder with ``data/metadata.json``; hidden folders skipped, links not followed),
-    without Minari's own listing, which fails on a stray folder whose name is not a dataset ID.
-    """
-    base = storage.datasets_root(root)
-    found = []
-    for folder, subfolders, _ in os.walk(base):
-        subfolders[:] = sorted(name for name in subfolders if not name.startswith("."))
-        metadata_file = Path(folder) / "data" / "metadata.json"
-        if "data" not in subfolders or not metadata_file.is_file():
-            continue
-        subfolders[:] = []  # a dataset holds no datasets
-        dataset_id = Path(folder).relative_to(base).as_posix()
-        if not storage.DATASET_ID.fullmatch(dataset_id):
-            continue
-        try:
-            metadata = json.loads(metadata_file.read_text())
-        except (OSError, ValueError):
-            found.append(dataset_id)
-            continue
-        if not isinstance(metadata, dict) or storage.METADATA_KEY in metadata:
-            found.append(dataset_id)
-    return sorted(found)
-
-
-def list_datasets(root: PathLike | None = None) -> list[DatasetInfo]:
-    """Every known dataset ID (local or not) and every local multi-agent dataset."""
-    local = set(local_dataset_ids(root))
-    ids = sorted(set(DATASETS) | local)
-    infos = []
-    for dataset_id in ids:
-        recipe = DATASETS.get(dataset_id)
-        description = recipe.description if recipe else _local_description(dataset_id, root)
-        infos.append(DatasetInfo(dataset_id, description, recipe is not None, dataset_id in local, storage.dataset_dir(dataset_id, root)))
-    return infos
-
-
-def _local_description(dataset_id: str, root: PathLike | None) -> str:
-    try:
-        return str(storage.read_metadata(dataset_id, root).get("description", ""))
-    except DatasetError as err:
-        return f"(unreadable: {err})"
 
 
 def unknown(dataset_id: str, root: PathLike | None = None) -> UnknownDatasetError:
@@ -158,6 +100,8 @@ def build_dataset(
 
 
 def _build(recipe: Recipe, seed: int | None, target_id: str, root: PathLike | None, force: bool, progress: bool) -> Path:
+    from ma_offline_envs.envs import default_action  # imports PettingZoo's wrappers, which a build needs and a load does not
+
     count = recipe.episodes
     input_files = recipe.input_files()  # hashed before the build reads them
     label = f"building {target_id}" + (" (environment steps)" if recipe.progress_steps else "")

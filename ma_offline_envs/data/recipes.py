@@ -9,19 +9,35 @@ ID to its recipe; the canonical seed builds the ID itself, other seeds build
 from __future__ import annotations
 
 import functools
+import importlib
 import itertools
 import re
 from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Any
-
-import numpy as np
+from typing import TYPE_CHECKING, Any
 
 from ma_offline_envs.behavior import ACTION_NOISE_STD, LEVELS, POLICY_DIR, RANDOM, policy_card, policy_name, shipped_card
-from ma_offline_envs.data.collect import collect, episode_seeds
-from ma_offline_envs.data.dataset import Episode, NotedEpisodes
-from ma_offline_envs.data.lockstep import SLOTS, rollout_mamujoco
+
+if TYPE_CHECKING:
+    import numpy as np
+
+    from ma_offline_envs.data.dataset import Episode
+
+# What the builds run on is imported in them, not here: `ma-offline list` reads `DATASETS` without numpy, Gymnasium or
+# PettingZoo (benchmarks/start_and_open.py). These names, imported at the top before, stay attributes of the module.
+_BUILD_NAMES = {
+    **dict.fromkeys(("collect", "episode_seeds"), "ma_offline_envs.data.collect"),
+    **dict.fromkeys(("Episode", "NotedEpisodes"), "ma_offline_envs.data.dataset"),
+    **dict.fromkeys(("SLOTS", "rollout_mamujoco"), "ma_offline_envs.data.lockstep"),
+}
+
+
+def __getattr__(name: str) -> Any:
+    if name not in _BUILD_NAMES:
+        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+    return getattr(importlib.import_module(_BUILD_NAMES[name]), name)
+
 
 Progress = Callable[[], None]
 
@@ -89,6 +105,7 @@ CLIFF_NAV_ENV = {"width": 6, "height": 4, "start": [0, 0], "goal": [5, 3], "max_
 
 def _cliff_nav_random(seed: int, episodes: int, progress: Progress) -> list[Episode]:
     from ma_offline_envs.cliff_nav import parallel_env
+    from ma_offline_envs.data.collect import collect, episode_seeds
 
     env = parallel_env(**CLIFF_NAV_ENV)
     labels = {a: "uniform-random" for a in env.possible_agents}
@@ -121,6 +138,8 @@ def cliff_nav_optimal_return(**env_kwargs: Any) -> float:
 
 def _cliff_nav_references() -> dict[str, float]:
     """Random: the mean return of the uniform policy over 1000 fixed-seed episodes."""
+    import numpy as np
+
     random_episodes = _cliff_nav_random(seed=2**31 - 1, episodes=1000, progress=lambda: None)
     return {
         "ref_min_score": float(np.mean([ep.episode_return for ep in random_episodes])),
@@ -222,6 +241,10 @@ def mamujoco_episodes(
     `partition` defaults to the paper's (`MAMUJOCO_TASKS`); `policies` names
     the shipped policy file of a level where a later version uses another.
     """
+    import numpy as np
+
+    from ma_offline_envs.data.collect import episode_seeds
+    from ma_offline_envs.data.lockstep import SLOTS, rollout_mamujoco
     from ma_offline_envs.mamujoco import action_indices  # imports gymnasium-robotics: not at package import
 
     if task not in SCENARIOS:
@@ -323,6 +346,7 @@ def medium_replay_episodes(
     ``train`` extra; `episodes` is ignored (the run decides how many there are).
     The notes say whether the rerun reproduced the shipped medium actor.
     """
+    from ma_offline_envs.data.dataset import NotedEpisodes
     from ma_offline_envs.data.sac_replay import RERUN, SAC_LEARNING_STARTS, medium_replay_stream, partition_episodes
 
     card = shipped_card(medium)
@@ -489,6 +513,9 @@ def smax_episodes(
     episode's generator (seeded by the episode's seed). `policy_files` maps a
     level to its actor file (default: the shipped ones).
     """
+    import numpy as np
+
+    from ma_offline_envs.data.collect import collect, episode_seeds
     from ma_offline_envs.smax import parallel_env
     from ma_offline_envs.smax.policy import load_smax_policy
 

@@ -30,7 +30,6 @@ import contextlib
 import hashlib
 import json
 import os
-import re
 import shutil
 import uuid
 import warnings
@@ -45,7 +44,6 @@ from gymnasium.envs.registration import EnvSpec
 from minari.data_collector import EpisodeBuffer
 from minari.namespace import create_namespace, list_local_namespaces
 from minari.serialization import deserialize_space, serialize_space
-from minari.storage.datasets_root_dir import get_dataset_path
 
 from ma_offline_envs.data import verified
 from ma_offline_envs.data.dataset import Episode, MultiAgentDataset
@@ -54,21 +52,26 @@ from ma_offline_envs.data.errors import (
     DatasetError,
     DatasetVersionError,
     DatasetWriteError,
-    InvalidDatasetIdError,
 )
 from ma_offline_envs.data.files import UnsafePathError, contained
+from ma_offline_envs.data.layout import (  # noqa: F401 - where datasets live, without Minari; re-exported
+    DATA_FILE,
+    DATASET_ID,
+    METADATA_KEY,
+    dataset_dir,
+    datasets_root,
+    is_local,
+    read_metadata,
+    validate_dataset_id,
+)
 from ma_offline_envs.data.locks import hold_lock, try_lock
 
 ACTION_MASK_KEY = "action_mask"  # the key of the masks in each step's infos, as in PettingZoo's infos[agent]
 # each agent's own reward in each step's infos, where the team reward is a rule's ("sum", "mean", an agent's) and not "equal"
 AGENT_REWARDS_KEY = "agent_rewards"
 FORMAT_VERSION = 2  # bump when the on-disk layout or our metadata changes incompatibly (2: metadata in the manifest)
-METADATA_KEY = "ma_offline_envs"
-DATA_FILE = "main_data.hdf5"
 STAGING_DIR = ".ma_offline_staging"
 LOCKS_DIR = ".ma_offline_locks"
-# Minari's grammar, ``[namespace/]name-vN``, with every part a plain file name: no "", "." or "..", no leading dot.
-DATASET_ID = re.compile(r"(?:[A-Za-z0-9_][A-Za-z0-9_.-]*/)*[A-Za-z0-9_][A-Za-z0-9_.-]*-v\d+")
 # Our metadata keys (under METADATA_KEY), documented in datasets/README.md; "episode_success", "action_mask_key",
 # "team_reward" (absent: "equal") and "agent_rewards_key" are optional.
 REQUIRED_KEYS = (
@@ -99,21 +102,6 @@ MANIFEST_MINARI_FIELDS = (
 )
 
 
-def datasets_root(root: str | os.PathLike | None = None) -> Path:
-    """Minari's datasets folder (``$MINARI_DATASETS_PATH`` or ``~/.minari/datasets``)."""
-    return Path(root) if root is not None else get_dataset_path()
-
-
-def validate_dataset_id(dataset_id: str) -> str:
-    """`dataset_id` if it follows the ID grammar, else `InvalidDatasetIdError` (before any path is formed)."""
-    if not isinstance(dataset_id, str) or not DATASET_ID.fullmatch(dataset_id):
-        raise InvalidDatasetIdError(
-            f"{dataset_id!r} is not a dataset ID: expected '[namespace/]name-vN' made of letters, digits, '_', '-' and '.' "
-            "(no absolute paths, '..' or hidden parts), e.g. 'cliffnav/random-v0'"
-        )
-    return dataset_id
-
-
 def inside_root(path: Path, root: Path) -> Path:
     """`path` under the real `root`, after proving it lies strictly inside it with no symbolic link on the way (`contained`)."""
     try:
@@ -126,14 +114,6 @@ def build_lock(dataset_id: str, root: str | os.PathLike | None = None) -> Path:
     """The lock file that lets one process at a time build (or create) `dataset_id` under `root` (in a hidden folder Minari skips)."""
     name = hashlib.sha256(validate_dataset_id(dataset_id).encode()).hexdigest()[:16]
     return inside_root(datasets_root(root) / LOCKS_DIR / f"{name}.lock", datasets_root(root))
-
-
-def dataset_dir(dataset_id: str, root: str | os.PathLike | None = None) -> Path:
-    return datasets_root(root) / validate_dataset_id(dataset_id)
-
-
-def is_local(dataset_id: str, root: str | os.PathLike | None = None) -> bool:
-    return (dataset_dir(dataset_id, root) / "data" / "metadata.json").is_file()
 
 
 def manifest_digest(metadata: dict[str, Any]) -> str:
@@ -360,24 +340,6 @@ def _stage(dataset_id: str, episodes: Sequence[Episode], staging: Path, minari_f
             "metadata_digest": manifest_digest(as_stored),
         }
         made.storage.update_metadata({METADATA_KEY: {**ours, "checksum": checksum}})
-
-
-def read_metadata(dataset_id: str, root: str | os.PathLike | None = None) -> dict[str, Any]:
-    path = dataset_dir(dataset_id, root) / "data" / "metadata.json"
-    try:
-        metadata = json.loads(path.read_text())
-    except FileNotFoundError:
-        raise DatasetCorruptedError(f"{dataset_id}: {path} is missing") from None
-    except (json.JSONDecodeError, UnicodeDecodeError) as err:
-        raise DatasetCorruptedError(
-            f"{dataset_id}: {path} is not valid JSON ({err}); rebuild it with `ma-offline build {dataset_id} --force`"
-        ) from None
-    if not isinstance(metadata, dict):
-        raise DatasetCorruptedError(
-            f"{dataset_id}: {path} holds a JSON {type(metadata).__name__}, not an object; "
-            f"rebuild it with `ma-offline build {dataset_id} --force`"
-        )
-    return metadata
 
 
 def verification_key(metadata: dict[str, Any]) -> str:
