@@ -34,17 +34,6 @@ class OneLineErrors(TyperGroup):
         self._add_plugin_commands()
         return super().list_commands(ctx)
 
-    def parse_args(self, ctx, args):  # noqa: ANN001, ANN201 - click's signature
-        absent_values_without_pydantic(self, ctx)
-        return super().parse_args(ctx, args)
-
-    def resolve_command(self, ctx, args):  # noqa: ANN001, ANN201 - click's signature
-        name, command, rest = super().resolve_command(ctx, args)
-        if command is not None:  # the context its `make_context` will make, for which its help option is made
-            context = command.context_class(command, info_name=name, parent=ctx, **command.context_settings)
-            absent_values_without_pydantic(command, context)
-        return name, command, rest
-
     def get_command(self, ctx, cmd_name):  # noqa: ANN001, ANN201 - click's signature
         command = super().get_command(ctx, cmd_name)
         if command is None and self._add_plugin_commands():
@@ -71,31 +60,6 @@ class OneLineErrors(TyperGroup):
         except KeyboardInterrupt:  # Ctrl-C: one line, not click's silent exit
             errors.print("interrupted (Ctrl-C); `train` and `sweep` run again resume from their last checkpoints", soft_wrap=True)
             raise typer.Exit(130) from None
-
-
-class _AbsentValueFirst:
-    """Stands in for a parameter's typer coercion until a value is given (see `absent_values_without_pydantic`)."""
-
-    def coerce(self, value, param, ctx):  # noqa: ANN001, ANN201 - typer's signature (typer._coercion.RuntimeParam.coerce)
-        if value is None:  # what typer's own coercion returns for no value, without building it
-            return () if param.multiple or param.nargs == -1 else None
-        from typer._coercion import build_runtime_param
-
-        param._runtime_param = build_runtime_param(param.type_descriptor)  # typer's own, from now on
-        return param._runtime_param.coerce(value, param=param, ctx=ctx)
-
-
-def absent_values_without_pydantic(command, ctx) -> None:  # noqa: ANN001 - a click command and its context
-    """Typer 0.29 coerces every parameter's value through a pydantic TypeAdapter that it builds on first use, even an
-    absent value (None), which it returns as it is: the first one built imports pydantic, about 0.2 CPU-s of the
-    start-up of ``ma-offline list``, whose parameters (``--root``, ``--trust-module``, ``--help``) are usually absent.
-    So each parameter of `command` whose coercion typer has not built yet gets a stand-in that returns typer's answer
-    for no value and builds typer's own coercion for the first value given: the values are exactly typer's. A typer
-    without these internals (``_runtime_param``, ``type_descriptor``; a click-based one) is left alone.
-    """
-    for param in command.get_params(ctx):  # with the help option, made (once) for `ctx`
-        if hasattr(param, "type_descriptor") and getattr(param, "_runtime_param", False) is None:
-            param._runtime_param = _AbsentValueFirst()
 
 
 app = typer.Typer(cls=OneLineErrors, help="Offline multi-agent RL environments and datasets.", no_args_is_help=True, add_completion=False)

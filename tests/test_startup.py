@@ -113,13 +113,6 @@ def test_datasets_root_is_minaris(tmp_path):
     assert Path(tmp_path / "home" / ".minari" / "datasets").is_dir()
 
 
-def test_list_leaves_pydantic_out_while_its_options_are_absent():
-    typer_core = pytest.importorskip("typer.core")
-    if not hasattr(typer_core, "_TyperParameter"):
-        pytest.skip("a typer that does not coerce through pydantic")
-    assert imported_after(cli("list"), ("pydantic",)) == []  # if this fails, see ma_offline_envs.cli.absent_values_without_pydantic
-
-
 def test_options_given_are_still_checked_by_typer(tmp_path):
     from typer.testing import CliRunner
 
