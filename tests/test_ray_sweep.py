@@ -10,6 +10,7 @@ from learners.common.training import TrainConfig
 from learners.experiments.runs import ERROR_LOG, Run, RunsFailed, execute_all
 
 pytest.importorskip("ray")
+pytestmark = pytest.mark.xdist_group("ray")  # one worker, one Ray instance for the module
 
 ID = "cliffnav/random-v0"
 

@@ -8,6 +8,7 @@ import pytest
 ROOT = Path(__file__).resolve().parents[1]
 README = (ROOT / "README.md").read_text()
 SNIPPETS = re.findall(r"```python\n(.*?)```", README, flags=re.S)
+pytestmark = pytest.mark.xdist_group("readme")  # the snippets build on each other: one worker runs them in order
 
 
 @pytest.fixture(scope="module")
