@@ -39,7 +39,7 @@ from learners.common.base import TorchLearner, pick_device
 from learners.common.config import build_config
 from learners.common.discrete import MAX_JOINT_ACTIONS, action_counts, available_actions, bcq_allowed, masked_argmax, valid_action_mask
 from learners.common.encoding import JointActions, ObservationEncoder, stack_actions
-from learners.common.networks import StackedMLP, soft_update
+from learners.common.networks import StackedMLP, adam_foreach, soft_update
 from learners.interface import LearnerSpec
 from ma_offline_envs import TorchBatch
 
@@ -84,7 +84,7 @@ class DiscreteBCQ(TorchLearner):
         self.bc = StackedMLP(members, width, tuple(cfg.hidden), n_actions, self.generator).to(self.device)
         self.q = StackedMLP(members, width, tuple(cfg.hidden), n_actions, self.generator).to(self.device)
         self.q_target = copy.deepcopy(self.q)
-        self.optimizer = torch.optim.Adam([*self.bc.parameters(), *self.q.parameters()], lr=cfg.lr)
+        self.optimizer = adam_foreach([*self.bc.parameters(), *self.q.parameters()], cfg.lr)
 
     def components(self) -> dict[str, Any]:
         return {"bc": self.bc, "q": self.q, "q_target": self.q_target, "optimizer": self.optimizer}

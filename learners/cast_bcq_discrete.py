@@ -81,7 +81,7 @@ from learners.common.discrete import (
 )
 from learners.common.encoding import JointActions, ObservationEncoder, stack_actions
 from learners.common.evaluation import Control
-from learners.common.networks import StackedMLP, soft_update
+from learners.common.networks import StackedMLP, adam_foreach, soft_update
 from learners.interface import LearnerSpec
 from ma_offline_envs import TorchBatch
 
@@ -149,7 +149,7 @@ class CastBCQDiscrete(TorchLearner):
         params = [*self.bc.parameters(), *self.q_individual.parameters(), *self.q_joint.parameters()]
         if self.joint_bc is not None:
             params += [*self.joint_bc.parameters()]
-        self.optimizer = torch.optim.Adam(params, lr=cfg.lr)
+        self.optimizer = adam_foreach(params, cfg.lr)
         self.default = torch.as_tensor(np.array([spec.default_actions[a] for a in self.agents]), device=self.device).long()
         self.own = torch.eye(n, dtype=torch.bool, device=self.device)  # own[i, j]: j is agent i itself
         self.enumerated_subteams = enumerate_subteams(n, cfg.subteam_samples, cfg.subteams, self.device)
@@ -170,16 +170,24 @@ class CastBCQDiscrete(TorchLearner):
     def _bc_logits(self, stacked_obs: torch.Tensor) -> torch.Tensor:
         return self.bc(stacked_obs).masked_fill(~self.valid.unsqueeze(1), float("-inf"))
 
-    def _allowed(self, stacked_obs: torch.Tensor) -> torch.Tensor:
-        return bcq_allowed(self._bc_logits(stacked_obs), self.config.threshold) & self.valid.unsqueeze(1)
+    def _allowed(self, stacked_obs: torch.Tensor, bc_logits: torch.Tensor | None = None) -> torch.Tensor:
+        """(N, batch, A): every agent's BCQ candidates at o_i; `bc_logits`, `_bc_logits(stacked_obs)` where already computed."""
+        logits = self._bc_logits(stacked_obs) if bc_logits is None else bc_logits
+        return bcq_allowed(logits, self.config.threshold) & self.valid.unsqueeze(1)
 
     def _joint_allowed(self, joint_obs: torch.Tensor) -> torch.Tensor:
         """(batch, J): joint actions the joint classifier supports at o (joint_support=True)."""
         return bcq_allowed(self.joint_bc(joint_obs.unsqueeze(0))[0], self.config.threshold)
 
-    def policy_actions(self, stacked_obs: torch.Tensor) -> torch.Tensor:
-        """(N, batch): every agent's current execution policy, argmax of Q~_i over its BCQ candidates."""
-        return masked_argmax(self.q_individual(stacked_obs), self._allowed(stacked_obs))
+    def policy_actions(
+        self, stacked_obs: torch.Tensor, q_individual: torch.Tensor | None = None, allowed: torch.Tensor | None = None
+    ) -> torch.Tensor:
+        """(N, batch): every agent's current execution policy, argmax of Q~_i over its BCQ candidates.
+
+        `q_individual` (N, batch, A) and `allowed` (`_allowed`): those of `stacked_obs`, where the caller has them already.
+        """
+        q = self.q_individual(stacked_obs) if q_individual is None else q_individual
+        return masked_argmax(q, self._allowed(stacked_obs) if allowed is None else allowed)
 
     def joint_values(self, network: StackedMLP, joint_obs: torch.Tensor) -> torch.Tensor:
         """Q(o, a) for every joint action a: (heads, batch, J), one batched forward pass."""
@@ -197,9 +205,14 @@ class CastBCQDiscrete(TorchLearner):
         n, m = len(self.agents), self.config.subteam_samples
         return subteam_masks(self.enumerated_subteams, n, m, batch, self.generator, self.device)
 
-    def candidates(self, stacked_obs: torch.Tensor, joint_obs: torch.Tensor) -> torch.Tensor:
-        """(batch, J): Eq. 6's candidate joint actions at o (every part passing its BCQ threshold, or the joint support)."""
-        return self._joint_allowed(joint_obs) if self.joint_bc is not None else self.joint.allowed(self._allowed(stacked_obs))
+    def candidates(self, stacked_obs: torch.Tensor, joint_obs: torch.Tensor, allowed: torch.Tensor | None = None) -> torch.Tensor:
+        """(batch, J): Eq. 6's candidate joint actions at o (every part passing its BCQ threshold, or the joint support).
+
+        `allowed`: `_allowed(stacked_obs)`, where the caller has it already.
+        """
+        if self.joint_bc is not None:
+            return self._joint_allowed(joint_obs)
+        return self.joint.allowed(self._allowed(stacked_obs) if allowed is None else allowed)
 
     def joint_policy(self, q: torch.Tensor, candidates: torch.Tensor) -> torch.Tensor:
         """pi(o), (batch, N): the best of the `candidates` (batch, J) under the joint values `q` (batch, J)."""
@@ -211,6 +224,8 @@ class CastBCQDiscrete(TorchLearner):
         actions: torch.Tensor,
         supported: torch.Tensor | None = None,
         joint_policy: torch.Tensor | None = None,
+        q_individual: torch.Tensor | None = None,
+        allowed: torch.Tensor | None = None,
     ) -> torch.Tensor:
         """(N, batch, N): the joint action agent i scores in Eq. 8 before masking, its own part its dataset action.
 
@@ -220,6 +235,7 @@ class CastBCQDiscrete(TorchLearner):
         action at o_j (`policy_actions`); with `supported` (batch, J), agent i's
         partners play the supported joint action containing a_i with the largest sum
         of their Q~_j, or their policies where the support holds no joint action containing a_i.
+        `q_individual` (N, batch, A) and `allowed`: Q~ and `_allowed` at `stacked_obs`, where the caller has them already.
         """
         n, b = actions.shape
         data = actions.T.unsqueeze(0).expand(n, b, n)
@@ -227,12 +243,12 @@ class CastBCQDiscrete(TorchLearner):
             return data
         if self.config.partners == "joint":
             return torch.where(self.own.unsqueeze(1), data, joint_policy.unsqueeze(0))  # teams[i, :, i] = a_i
-        teams = self.policy_actions(stacked_obs).T.unsqueeze(0).expand(n, b, n).clone()
+        q_ind = self.q_individual(stacked_obs) if q_individual is None else q_individual  # (N, B, A)
+        teams = self.policy_actions(stacked_obs, q_ind, allowed).T.unsqueeze(0).expand(n, b, n).clone()
         teams[self.own.unsqueeze(1).expand(n, b, n)] = actions.reshape(-1)  # teams[i, :, i] = a_i
         if supported is None:
             return teams
         table = self.joint.table  # (J, N)
-        q_ind = self.q_individual(stacked_obs)  # (N, B, A)
         at_joint = q_ind.gather(2, table.T.unsqueeze(1).expand(n, b, -1))  # (N, B, J): Q~_k at joint action j's part k
         partners_value = at_joint.sum(dim=0, keepdim=True) - at_joint  # (N, B, J): sum over k != i
         contains_own = table.T.unsqueeze(1) == actions.unsqueeze(-1)  # (N, B, J): joint action j has a_i
@@ -254,14 +270,15 @@ class CastBCQDiscrete(TorchLearner):
     # --- Algorithm 1 -------------------------------------------------------------
     def update(self, batch: TorchBatch) -> dict[str, torch.Tensor]:
         cfg = self.config
-        obs, next_obs = self.encoder.stacked(batch.observations), self.encoder.stacked(batch.next_observations)
-        joint_obs, joint_next_obs = self.encoder.joint(batch.observations), self.encoder.joint(batch.next_observations)
+        obs, joint_obs = self.encoder.views(batch.observations)
+        next_obs, joint_next_obs = self.encoder.views(batch.next_observations)
         actions = stack_actions(self.agents, batch.actions)  # (N, B)
         joint_action = self.joint.index(actions.T)  # (B,)
         n, b = actions.shape
 
         # Eq. 3 (discrete): behavior cloning of every agent (and of the joint action, joint_support)
-        bc_loss = F.cross_entropy(self._bc_logits(obs).reshape(n * b, -1), actions.reshape(-1))
+        bc_logits = self._bc_logits(obs)  # also the BCQ candidates at o below (the same values, computed once)
+        bc_loss = F.cross_entropy(bc_logits.reshape(n * b, -1), actions.reshape(-1))
         if self.joint_bc is not None:
             bc_loss = bc_loss + F.cross_entropy(self.joint_bc(joint_obs.unsqueeze(0))[0], joint_action)
 
@@ -273,19 +290,22 @@ class CastBCQDiscrete(TorchLearner):
         q_all = self.joint_values(self.q_joint, joint_obs)  # (heads, B, J)
         q_taken = q_all.gather(2, joint_action.view(1, b, 1).expand(q_all.shape[0], b, 1)).squeeze(-1)
         joint_loss = F.mse_loss(q_taken, y.expand_as(q_taken), reduction="none").mean(dim=1).sum()
+        q_ind_all = self.q_individual(obs)  # (N, B, A); with partners="policy" also the partners' policies, detached
 
         # Eq. 8 (or the plain joint value, w/o CSAA), then Eq. 9
         with torch.no_grad():
             q_now = self.combined(self.joint_values(self.q_joint_target, joint_obs) if cfg.counterfactual_from_target else q_all)
             if cfg.csaa:
-                here = self.candidates(obs, joint_obs)  # (B, J)
+                allowed = self._allowed(obs, bc_logits.detach())
+                here = self.candidates(obs, joint_obs, allowed)  # (B, J)
                 supported = here if self.joint_bc is not None else None
                 greedy = self.joint_policy(q_now, here) if cfg.partners == "joint" else None
-                target = self.counterfactual(q_now, self.partner_teams(obs, actions, supported, greedy))
+                teams = self.partner_teams(obs, actions, supported, greedy, q_ind_all.detach(), allowed)
+                target = self.counterfactual(q_now, teams)
             else:
                 target = q_now.gather(1, joint_action.unsqueeze(1)).squeeze(1).expand(n, b)
             weights = target.exp().clamp(0, 10) if cfg.advantage_weighting else torch.ones_like(target)
-        q_ind = self.q_individual(obs).gather(2, actions.unsqueeze(-1)).squeeze(-1)  # (N, B)
+        q_ind = q_ind_all.gather(2, actions.unsqueeze(-1)).squeeze(-1)  # (N, B)
         individual_loss = (weights * (q_ind - target) ** 2).mean(dim=1).sum()
 
         self.optimizer.zero_grad(set_to_none=True)
@@ -323,7 +343,6 @@ class CastBCQDiscrete(TorchLearner):
     @torch.no_grad()
     def joint_greedy_act(self, observations: Mapping[str, np.ndarray]) -> dict[str, int]:
         """pi(o): the joint critic's best candidate joint action at the joint observation (centralized)."""
-        batch = {a: np.asarray(observations[a])[None] for a in self.agents}
-        obs, joint_obs = self.encoder.stacked(batch), self.encoder.joint(batch)
+        obs, joint_obs = self.encoder.views({a: np.asarray(observations[a])[None] for a in self.agents})
         greedy = self.joint_policy(self.combined(self.joint_values(self.q_joint, joint_obs)), self.candidates(obs, joint_obs))
         return self._as_actions(greedy[0])

@@ -96,7 +96,7 @@ from learners.common.discrete import (
 )
 from learners.common.encoding import ObservationEncoder, encode, encoded_dim, stack_actions
 from learners.common.evaluation import Control
-from learners.common.networks import StackedMLP, soft_update
+from learners.common.networks import StackedMLP, adam_foreach, soft_update
 from learners.interface import LearnerSpec
 from ma_offline_envs import TorchBatch
 
@@ -187,7 +187,7 @@ class CastBCQManyDiscrete(TorchLearner):
         self.q_joint = JointActionCritic(heads, state_dim, counts, tuple(cfg.critic_hidden), self.generator).to(self.device)
         self.q_joint_target = copy.deepcopy(self.q_joint)
         params = [*self.bc.parameters(), *self.q_individual.parameters(), *self.q_joint.parameters()]
-        self.optimizer = torch.optim.Adam(params, lr=cfg.lr)
+        self.optimizer = adam_foreach(params, cfg.lr)
         self.default = torch.as_tensor(np.array([spec.default_actions[a] for a in self.agents]), device=self.device).long()
         self.own = torch.eye(n, dtype=torch.bool, device=self.device)  # own[i, j]: j is agent i itself
         self.enumerated_subteams = enumerate_subteams(n, cfg.subteam_samples, cfg.subteams, self.device)

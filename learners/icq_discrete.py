@@ -30,7 +30,7 @@ from learners.common.base import TorchLearner, pick_device
 from learners.common.discrete import action_counts, valid_action_mask
 from learners.common.encoding import ObservationEncoder, stack_actions
 from learners.common.icq import batch_softmax_weights
-from learners.common.networks import StackedMLP, soft_update
+from learners.common.networks import StackedMLP, adam_foreach, soft_update
 from learners.interface import LearnerSpec
 from ma_offline_envs import TorchBatch
 
@@ -62,7 +62,7 @@ class IndependentICQDiscrete(TorchLearner):
         self.q = StackedMLP(n, width, hidden, max(counts), self.generator).to(self.device)
         self.q_target = copy.deepcopy(self.q)
         self.policy = StackedMLP(n, width, hidden, max(counts), self.generator).to(self.device)
-        self.optimizer = torch.optim.Adam([*self.q.parameters(), *self.policy.parameters()], lr=cfg.lr)
+        self.optimizer = adam_foreach([*self.q.parameters(), *self.policy.parameters()], cfg.lr)
 
     def components(self) -> dict[str, Any]:
         return {"q": self.q, "q_target": self.q_target, "policy": self.policy, "optimizer": self.optimizer}

@@ -38,7 +38,7 @@ from learners.common.config import build_config
 from learners.common.discrete import action_counts, available_actions, valid_action_mask
 from learners.common.encoding import ObservationEncoder, encode, encoded_dim, stack_actions
 from learners.common.icq import batch_softmax_weights
-from learners.common.networks import StackedMLP, soft_update
+from learners.common.networks import StackedMLP, adam_foreach, soft_update
 from learners.interface import LearnerSpec
 from ma_offline_envs import TorchBatch
 
@@ -82,7 +82,7 @@ class ICQMADiscrete(TorchLearner):
         self.mixer_target = copy.deepcopy(self.mixer)
         self.policy = StackedMLP(n, width, hidden, max(counts), self.generator).to(self.device)
         params = [*self.q.parameters(), *self.mixer.parameters(), *self.policy.parameters()]
-        self.optimizer = torch.optim.Adam(params, lr=cfg.lr)
+        self.optimizer = adam_foreach(params, cfg.lr)
 
     def components(self) -> dict[str, Any]:
         return {

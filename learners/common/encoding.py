@@ -3,6 +3,13 @@
 Discrete and MultiDiscrete observations become (concatenated) one-hot vectors,
 Box observations are flattened floats. Per-agent encodings are zero-padded to a
 common width and stacked as (agents, batch, width), the layout of `StackedMLP`.
+
+Where every agent's observation is Discrete or a 1-D MultiDiscrete with as many
+parts as the others' (the grid world), `ObservationEncoder` writes every
+agent's one-hot parts with one `scatter_` instead of a `one_hot` per part per
+agent: the same 0/1 tensors from half the torch calls, a third where `views`
+gives both layouts of one batch (at grid-world sizes a call costs more than its
+arithmetic).
 """
 
 from __future__ import annotations
@@ -37,6 +44,15 @@ def encode(space: spaces.Space, x: torch.Tensor) -> torch.Tensor:
     return x.reshape(x.shape[0], -1).float()
 
 
+def _discrete_parts(space: spaces.Space) -> tuple[list[int], list[int]] | None:
+    """(each part's lowest value, each part's size) of a Discrete or 1-D MultiDiscrete space as `encode` reads it; else None."""
+    if isinstance(space, spaces.Discrete):
+        return [int(space.start)], [int(space.n)]
+    if isinstance(space, spaces.MultiDiscrete) and space.nvec.ndim == 1:
+        return [0] * len(space.nvec), [int(n) for n in space.nvec]  # `encode` reads MultiDiscrete values from 0
+    return None
+
+
 class ObservationEncoder:
     """Encodes a dict of per-agent observation batches, stacked or joint."""
 
@@ -47,24 +63,66 @@ class ObservationEncoder:
         self.width = max(self.dims)
         self.joint_width = sum(self.dims)
         self.device = device
+        self._one_hot = self._one_hot_layout()
+
+    def _one_hot_layout(self) -> dict[str, torch.Tensor] | None:
+        """Where `views` scatters each agent's one-hot parts (every agent Discrete/MultiDiscrete with equally many parts)."""
+        parts = [_discrete_parts(self.spaces[a]) for a in self.agents]
+        if any(p is None for p in parts) or len({len(p[0]) for p in parts}) != 1:
+            return None
+        low = torch.tensor([p[0] for p in parts], device=self.device).unsqueeze(1)  # (N, 1, parts)
+        sizes = torch.tensor([p[1] for p in parts], device=self.device).unsqueeze(1)
+        offsets = sizes.cumsum(dim=-1) - sizes  # part k's first column in its agent's encoding
+        agent_start = torch.tensor(np.cumsum([0, *self.dims[:-1]]), device=self.device).view(-1, 1, 1)
+        return {"low": low, "sizes": sizes, "offsets": offsets, "joint_offsets": offsets + agent_start}
 
     def _each(self, observations: Mapping[str, object]) -> list[torch.Tensor]:
         out = []
         for agent in self.agents:
-            x = torch.as_tensor(
-                np.asarray(observations[agent]) if not torch.is_tensor(observations[agent]) else observations[agent], device=self.device
-            )
-            out.append(encode(self.spaces[agent], x))
+            out.append(encode(self.spaces[agent], self._tensor(observations[agent])))
         return out
+
+    def _tensor(self, x: object) -> torch.Tensor:
+        return torch.as_tensor(np.asarray(x) if not torch.is_tensor(x) else x, device=self.device)
+
+    def _scattered(self, observations: Mapping[str, object], joint: bool, stacked: bool) -> tuple[torch.Tensor | None, ...]:
+        """(stacked, joint) by one scatter each: the one-hot parts of every agent at once (see `_one_hot_layout`)."""
+        layout = self._one_hot
+        low, sizes = layout["low"], layout["sizes"]
+        n, parts = low.shape[0], low.shape[-1]
+        xs = [self._tensor(observations[agent]).reshape(-1, parts) for agent in self.agents]
+        values = torch.stack(xs).long() - low  # (N, B, parts), each part counted from 0
+        rows = values.shape[1]
+        if torch.div(values, sizes, rounding_mode="floor").any():  # 0 <= value < size everywhere, as `one_hot` demands
+            bad = next(a for a, v, s in zip(self.agents, values, sizes, strict=True) if ((v < 0) | (v >= s)).any())
+            raise ValueError(f"{bad}'s observations lie outside its observation space {self.spaces[bad]}")
+        out_stacked = out_joint = None
+        if stacked:
+            out_stacked = torch.zeros(n, rows, self.width, device=self.device).scatter_(2, values + layout["offsets"], 1.0)
+        if joint:
+            where = (values + layout["joint_offsets"]).transpose(0, 1).reshape(rows, n * parts)
+            out_joint = torch.zeros(rows, self.joint_width, device=self.device).scatter_(1, where, 1.0)
+        return out_stacked, out_joint
 
     def stacked(self, observations: Mapping[str, object]) -> torch.Tensor:
         """(agents, batch, width), each agent's encoding zero-padded to the widest."""
+        if self._one_hot is not None:
+            return self._scattered(observations, joint=False, stacked=True)[0]
         parts = [torch.nn.functional.pad(e, (0, self.width - e.shape[-1])) for e in self._each(observations)]
         return torch.stack(parts)
 
     def joint(self, observations: Mapping[str, object]) -> torch.Tensor:
         """(batch, sum of widths): every agent's encoding side by side, for centralized critics."""
+        if self._one_hot is not None:
+            return self._scattered(observations, joint=True, stacked=False)[1]
         return torch.cat(self._each(observations), dim=-1)
+
+    def views(self, observations: Mapping[str, object]) -> tuple[torch.Tensor, torch.Tensor]:
+        """(`stacked`, `joint`) of the same observations, each agent's encoded once."""
+        if self._one_hot is not None:
+            return self._scattered(observations, joint=True, stacked=True)
+        each = self._each(observations)
+        return torch.stack([torch.nn.functional.pad(e, (0, self.width - e.shape[-1])) for e in each]), torch.cat(each, dim=-1)
 
 
 class JointActions:

@@ -185,6 +185,17 @@ def adam(params: list[nn.Parameter], lr: float) -> torch.optim.Adam:
     return torch.optim.Adam(params, lr=lr, fused=True)
 
 
+def adam_foreach(params: list[nn.Parameter], lr: float) -> torch.optim.Adam:
+    """`torch.optim.Adam(params, lr)` with the multi-tensor (foreach) implementation: the same numbers as its default.
+
+    On CPU the default is the per-tensor loop, about ten Python-issued torch calls per parameter tensor
+    and step; foreach runs the same elementwise operations on each tensor, in the same order, from one
+    call per operation, so the parameters come out bit-identical (the discrete learners' recorded
+    results predate it) in a tenth of the calls. The fused kernel (`adam`) rounds differently.
+    """
+    return torch.optim.Adam(params, lr=lr, foreach=True)
+
+
 def soft_update(target: nn.Module, source: nn.Module, tau: float) -> None:
     """Polyak averaging: target <- tau * source + (1 - tau) * target, all tensors in one foreach call."""
     with torch.no_grad():

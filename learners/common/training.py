@@ -272,8 +272,9 @@ def _train(
     device = getattr(learner, "device", "cpu")
     bar = _progress_bar(config.steps, step, learner_name) if progress else None
     metrics: dict[str, Any] = {}
+    sample = _sampler(dataset, config.batch_size, device)
     while step < config.steps:
-        metrics = learner.update(dataset.sample(config.batch_size, rng).to_torch(device))
+        metrics = learner.update(sample(rng))
         step += 1
         if bar is not None:
             bar.advance(bar.task_ids[0])
@@ -306,6 +307,13 @@ def _train(
     if writer is not None:
         writer.close()
     return history
+
+
+def _sampler(dataset: Any, batch_size: int, device: Any):
+    """rng -> ``dataset.sample(batch_size, rng).to_torch(device)``, from tensors of the whole dataset where it is small."""
+    if hasattr(dataset, "torch_sampler"):
+        return dataset.torch_sampler(batch_size, device)
+    return lambda rng: dataset.sample(batch_size, rng).to_torch(device)
 
 
 def _scores(prefix: str, result: EvalResult) -> dict[str, float]:

@@ -14,8 +14,8 @@ observations); they are None for datasets without masks.
 
 from __future__ import annotations
 
-from collections.abc import Iterator, Mapping
-from dataclasses import dataclass, field
+from collections.abc import Callable, Iterator, Mapping
+from dataclasses import dataclass, field, fields
 from typing import Any
 
 import numpy as np
@@ -89,6 +89,22 @@ class TorchBatch:
     has_next_action: Any
     action_masks: dict[str, Any] | None = None  # bool tensors (B, n_actions) per agent; None without masks
     next_action_masks: dict[str, Any] | None = None
+
+    def take(self, rows: Any) -> TorchBatch:
+        """The batch of the given rows (a tensor of indices on the batch's device) of every tensor."""
+
+        def pick(value: Any) -> Any:
+            if value is None:
+                return None
+            if isinstance(value, dict):
+                return {key: v.index_select(0, rows) for key, v in value.items()}
+            return value.index_select(0, rows)
+
+        return TorchBatch(**{f.name: pick(getattr(self, f.name)) for f in fields(self)})
+
+
+# `MultiAgentDataset.torch_sampler` keeps a dataset up to this size (its NumPy arrays) as tensors too
+TORCH_SAMPLER_BYTES = 64 * 2**20
 
 
 @dataclass(frozen=True)
@@ -284,6 +300,41 @@ class MultiAgentDataset:
         if batch_size < 1:
             raise ValueError(f"batch_size must be positive, got {batch_size}")
         return self.transitions(rng.integers(0, self.num_transitions, size=batch_size))
+
+    def torch_sampler(
+        self, batch_size: int, device: Any = "cpu", max_bytes: int = TORCH_SAMPLER_BYTES
+    ) -> Callable[[np.random.Generator], TorchBatch]:
+        """A function `rng` -> ``self.sample(batch_size, rng).to_torch(device)``: the same draws from `rng`, the same batch.
+
+        A dataset whose arrays take up to `max_bytes` becomes tensors on `device` once (`to_torch`) and
+        each batch is indexed from them: a dozen torch calls instead of a NumPy gather and a new tensor
+        per array per batch (at grid-world sizes, a tenth of an update's time); a larger one is sampled
+        as `sample` does, so that it is never held twice.
+        """
+        if batch_size < 1:
+            raise ValueError(f"batch_size must be positive, got {batch_size}")
+        ours = all(getattr(type(self), name) is getattr(MultiAgentDataset, name) for name in ("sample", "transitions", "to_torch"))
+        if not ours or self.nbytes > max_bytes:
+            return lambda rng: self.sample(batch_size, rng).to_torch(device)
+        import torch
+
+        whole = self.to_torch(device)
+        device = whole.rewards.device
+
+        def sample(rng: np.random.Generator) -> TorchBatch:
+            return whole.take(torch.as_tensor(rng.integers(0, self.num_transitions, size=batch_size), device=device))
+
+        return sample
+
+    @property
+    def nbytes(self) -> int:
+        """The bytes of the arrays that batches are drawn from."""
+        arrays = [self.rewards, self.terminations, self.truncations, self.states, self.next_states, self.has_next_action]
+        for group in (self.observations, self.next_observations, self.actions, self.next_actions):
+            arrays += group.values()
+        for group in (self.action_masks, self.next_action_masks):
+            arrays += (group or {}).values()
+        return int(sum(np.asarray(a).nbytes for a in arrays))
 
     def transitions(self, rows: np.ndarray) -> TransitionBatch:
         """The transitions at the given flat row indices."""
