@@ -20,6 +20,7 @@ import ma_offline_envs
 from ma_offline_envs import behavior
 from ma_offline_envs.behavior import ACTION_NOISE_STD, POLICY_DIR, RANDOM, load_policy, policy_card
 from ma_offline_envs.data import recipes, storage
+from ma_offline_envs.data.collect import episode_seeds
 from ma_offline_envs.data.recipes import MAMUJOCO_TASKS, MORE_PARTITIONS, SCENARIOS, balanced_assignments, mamujoco_episodes
 from ma_offline_envs.mamujoco import action_indices, agent_conf
 
@@ -90,7 +91,7 @@ def test_medium_expert_labels_every_agent_and_balances_assignments():
     episodes = tiny(SHIPPED[0], MAMUJOCO_TASKS[SHIPPED[0]][1], "medium-expert", episodes=8, max_steps=5)
     combos = [tuple(ep.behavior.values()) for ep in episodes]
     assert all(combos.count(c) == 2 for c in {("medium", "medium"), ("medium", "expert"), ("expert", "medium"), ("expert", "expert")})
-    assert [ep.seed for ep in episodes] == recipes.episode_seeds(0, 8)
+    assert [ep.seed for ep in episodes] == episode_seeds(0, 8)
 
 
 # --- the stored data is what the environment does -----------------------
@@ -173,7 +174,7 @@ def test_tiny_build_round_trips_with_its_metadata(tiny_recipe, tmp_path):
     assert refs["ref_max_score"] == policy_card(task, "expert")["evaluation"]["behavior"]["return_mean"]
     assert refs["d4rl_v2_expert_score"] == recipes.D4RL_V2_SCORES[task][1]
     assert data.normalized_score(refs["ref_max_score"]) == pytest.approx(100.0)
-    assert data.episode_seeds == recipes.episode_seeds(0, 4)
+    assert data.episode_seeds == episode_seeds(0, 4)
     assert {tuple(data.episode_behavior[a][i] for a in data.agents) for i in range(4)} == {
         ("medium", "medium"),
         ("medium", "expert"),

@@ -9,7 +9,6 @@ ID to its recipe; the canonical seed builds the ID itself, other seeds build
 from __future__ import annotations
 
 import functools
-import importlib
 import itertools
 import re
 from collections import deque
@@ -25,18 +24,7 @@ if TYPE_CHECKING:
     from ma_offline_envs.data.dataset import Episode
 
 # What the builds run on is imported in them, not here: `ma-offline list` reads `DATASETS` without numpy, Gymnasium or
-# PettingZoo (benchmarks/start_and_open.py). These names, imported at the top before, stay attributes of the module.
-_BUILD_NAMES = {
-    **dict.fromkeys(("collect", "episode_seeds"), "ma_offline_envs.data.collect"),
-    **dict.fromkeys(("Episode", "NotedEpisodes"), "ma_offline_envs.data.dataset"),
-    **dict.fromkeys(("SLOTS", "rollout_mamujoco"), "ma_offline_envs.data.lockstep"),
-}
-
-
-def __getattr__(name: str) -> Any:
-    if name not in _BUILD_NAMES:
-        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
-    return getattr(importlib.import_module(_BUILD_NAMES[name]), name)
+# PettingZoo (benchmarks/start_and_open.py).
 
 
 Progress = Callable[[], None]
