@@ -1,4 +1,4 @@
-"""Datasets by ID: `load_dataset`, `build_dataset`, `list_datasets`."""
+"""Datasets by ID: `load_dataset`, `build_dataset`, `delete_dataset` (`list_datasets` is in `listing`)."""
 
 from __future__ import annotations
 
@@ -15,7 +15,6 @@ from ma_offline_envs.data import storage
 from ma_offline_envs.data.dataset import MultiAgentDataset
 from ma_offline_envs.data.errors import DatasetCorruptedError, StaleDatasetError, UnknownDatasetError
 from ma_offline_envs.data.layout import local_dataset_ids
-from ma_offline_envs.data.listing import DatasetInfo, list_datasets  # noqa: F401 - re-exported: their old home
 from ma_offline_envs.data.locks import hold_lock
 from ma_offline_envs.data.recipes import DATASETS, Recipe, resolve
 
