@@ -220,7 +220,7 @@ def register_commands(app: typer.Typer) -> None:
             bool, typer.Option(help="Also film each learner's first run on each part (video-*.gif beside the curves).")
         ] = False,
     ) -> None:
-        """The paper's Fig. 1 comparison: every learner and ablation, several seeds, curves and a table."""
+        """The paper's Figure 1 comparison: every learner and ablation, several seeds, curves and a table."""
         run_and_report(out, videos=videos, seeds=seeds, steps=steps, eval_every=eval_every, eval_episodes=eval_episodes, workers=workers)
 
     @app.command()

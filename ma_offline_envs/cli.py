@@ -62,7 +62,14 @@ class OneLineErrors(TyperGroup):
             raise typer.Exit(130) from None
 
 
-app = typer.Typer(cls=OneLineErrors, help="Offline multi-agent RL environments and datasets.", no_args_is_help=True, add_completion=False)
+# Plain click help (rich_markup_mode=None): Typer's rich help imports a Markdown parser, about 0.15 CPU-s of every `--help`.
+app = typer.Typer(
+    cls=OneLineErrors,
+    help="Offline multi-agent RL environments and datasets.",
+    no_args_is_help=True,
+    add_completion=False,
+    rich_markup_mode=None,
+)
 
 SeedOption = Annotated[Optional[int], typer.Option(help="Build or load the recipe's variant for this dataset seed.")]  # noqa: UP045
 RootOption = Annotated[Optional[Path], typer.Option(help="Minari datasets folder (default: $MINARI_DATASETS_PATH or ~/.minari/datasets).")]  # noqa: UP045
@@ -344,7 +351,7 @@ def plugin_commands() -> dict[str, typer.core.TyperCommand]:
     entry points and building the plugins' commands costs start-up time that ``list`` and ``show`` do without."""
     from importlib.metadata import entry_points
 
-    plugins = typer.Typer()
+    plugins = typer.Typer(rich_markup_mode=None)
     for entry_point in entry_points(group=COMMANDS_GROUP):
         entry_point.load()(plugins)
     return dict(typer.main.get_group(plugins).commands)

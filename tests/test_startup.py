@@ -37,7 +37,8 @@ def test_import_leaves_gymnasium_pettingzoo_and_numpy_out():
 
 
 def test_help_list_and_show_import_nothing_they_do_not_need(minari_root):
-    assert imported_after(cli("--help"), (*HEAVY, "minari", "h5py")) == []
+    # plain click help: Typer's rich help imports a Markdown parser (rich.markdown, markdown_it), about 0.15 CPU-s
+    assert imported_after(cli("--help"), (*HEAVY, "minari", "h5py", "rich.markdown", "markdown_it")) == []
     # `list` needs neither the datasets' libraries nor the plug-ins' commands (the learners')
     assert imported_after(cli("list"), (*HEAVY, "minari", "h5py", "learners")) == []
     run("import ma_offline_envs; ma_offline_envs.build_dataset('cliffnav/random-v0', progress=False)")
