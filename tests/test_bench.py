@@ -1,6 +1,7 @@
 """The pre-registered benchmark harness on a tiny protocol: order, resume, the store's checks, the statistics, the report."""
 
 import json
+import warnings
 
 import numpy as np
 import pytest
@@ -200,6 +201,20 @@ def test_report_lists_missing_cells_and_applies_the_decision_rule(tmp_path):
     assert "INTERIM" not in text and "None: the protocol is complete." in text
     # BC now scores 15 and 80: CAST-BCQ (50, 70) wins half the pairs, so the lower bound is below 0.5
     assert "- P(CAST-BCQ > BC) = 0.50 [" in text and "the paper's claim **does not hold at this budget**" in text
+
+
+def test_no_profile_figure_and_no_warning_until_an_entry_has_runs_on_every_task(tmp_path):
+    two_tasks = json.loads(json.dumps(TINY))
+    two_tasks["groups"][0]["datasets"] = [DATASET, "test/walker2d-2x3/tiny-v0"]
+    protocol = bench.read_protocol(write_protocol(tmp_path, two_tasks))
+    store = tmp_path / "store"
+    first = protocol.cells[0]
+    bench.write_record(store, first, fake_record(protocol, first, [40.0, 60.0]))
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # matplotlib's "No artists with labels found" was one
+        text = bench.write_report(protocol, store, tmp_path).read_text()
+    assert not (tmp_path / "performance-profile.png").exists() and "performance-profile.png" not in text
+    assert (tmp_path / f"curves-{DATASET.replace('/', '-')}.png").exists()  # the run's own curve is drawn
 
 
 def test_run_stores_each_run_skips_finished_cells_and_resumes_a_killed_one(tmp_path):

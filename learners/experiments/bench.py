@@ -613,7 +613,8 @@ def report_markdown(protocol: Protocol, records: dict[str, dict[str, Any]], extr
 
 
 def plot_profiles(path: Path, protocol: Protocol, scores: Scores) -> Path | None:
-    """Performance profiles (share of runs above each normalized score) per scope, with pointwise bootstrap bands."""
+    """Performance profiles (share of runs above each normalized score) per scope, with pointwise bootstrap bands;
+    None, and no file, while no entry has runs on every task of a scope."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -622,8 +623,8 @@ def plot_profiles(path: Path, protocol: Protocol, scores: Scores) -> Path | None
     options = _bootstrap_options(protocol)
     scopes = [("decisive tasks", _datasets(protocol, protocol.spec["decision"]["role"])), ("all tasks", _datasets(protocol))]
     every = [v for runs in scores.runs.values() for v in runs.values()]
-    if not every:
-        return None
+    if not any(scores.tasks(entry, datasets) is not None for entry in scores.entries for _, datasets in scopes):
+        return None  # no entry has runs on every task of a scope yet: no curve to draw
     thresholds = np.linspace(min(min(every), 0.0), max(max(every), 100.0), 201)
     fig, axes = plt.subplots(1, len(scopes), figsize=(6 * len(scopes), 4.5), squeeze=False)
     for ax, (name, datasets) in zip(axes[0], scopes, strict=True):
@@ -638,7 +639,9 @@ def plot_profiles(path: Path, protocol: Protocol, scores: Scores) -> Path | None
         ax.set(
             xlabel="normalized score tau", ylabel="share of runs with score > tau", ylim=(-0.02, 1.02), title=f"performance profile, {name}"
         )
-    axes[0, -1].legend(loc="center left", bbox_to_anchor=(1.0, 0.5), fontsize=8)
+    # one legend for both panels: an entry with runs on the decisive tasks only has no line in "all tasks" yet
+    labelled = {label: handle for ax in axes[0] for handle, label in zip(*ax.get_legend_handles_labels(), strict=True)}
+    axes[0, -1].legend(labelled.values(), labelled.keys(), loc="center left", bbox_to_anchor=(1.0, 0.5), fontsize=8)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
