@@ -12,10 +12,11 @@ single-agent Minari MuJoCo datasets split among agents with
 ``ma_offline_envs.split_minari_dataset("mujoco/halfcheetah/medium-v0", "HalfCheetah", "2x3")``.
 """
 
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING
 
 __version__ = "0.1.0"
 
+from ma_offline_envs.lazy import lazy_exports  # noqa: E402
 from ma_offline_envs.registration import register_all  # noqa: E402
 
 register_all()
@@ -42,23 +43,9 @@ _DATA_API = (
     "load_dataset",
     "split_minari_dataset",
 )
-
-
-def __getattr__(name: str) -> Any:
-    if name in _ENVS_API:
-        from ma_offline_envs import envs as module
-    elif name in _DATA_API:
-        from ma_offline_envs import data as module
-    else:
-        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
-    value = getattr(module, name)
-    globals()[name] = value
-    return value
-
-
-def __dir__() -> list[str]:
-    return sorted({*globals(), *_ENVS_API, *_DATA_API})
-
+__getattr__, __dir__ = lazy_exports(
+    __name__, {**dict.fromkeys(_ENVS_API, "ma_offline_envs.envs"), **dict.fromkeys(_DATA_API, "ma_offline_envs.data")}
+)
 
 if TYPE_CHECKING:
     from ma_offline_envs.data import (

@@ -2,8 +2,9 @@
 
 from __future__ import annotations
 
-import importlib
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING
+
+from ma_offline_envs.lazy import lazy_exports
 
 # Imported on first use (PEP 562): the errors, the card or the storage alone do not import the rest (Minari, the recipes).
 _EXPORTS = {
@@ -32,17 +33,7 @@ if TYPE_CHECKING:
     from ma_offline_envs.data.split import split_minari_dataset
 
 
-def __getattr__(name: str) -> Any:
-    if name not in _EXPORTS:
-        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
-    value = getattr(importlib.import_module(f"{__name__}.{_EXPORTS[name]}"), name)
-    globals()[name] = value
-    return value
-
-
-def __dir__() -> list[str]:
-    return sorted({*globals(), *_EXPORTS})
-
+__getattr__, __dir__ = lazy_exports(__name__, {name: f"{__name__}.{module}" for name, module in _EXPORTS.items()})
 
 __all__ = [
     "DataCollector",
