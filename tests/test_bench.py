@@ -238,6 +238,8 @@ def test_run_stores_each_run_skips_finished_cells_and_resumes_a_killed_one(tmp_p
     assert [row["step"] for row in cast["evaluations"]] == [2, 4] and "vae_mode_return_mean" in cast["evaluations"][-1]
     assert cast["train"]["batch_size"] == 8 and cast["dataset"]["id"] == DATASET and len(cast["dataset"]["sha256"]) == 64
     assert cast["cpu_seconds"] > 0 and cast["wall_seconds"] > 0 and cast["cpu_model"] and cast["versions"]["torch"]
+    (attempt,) = cast["attempts"]  # one attempt, from step 0, with the tree it ran
+    assert attempt["from_step"] == 0 and set(attempt["git"]) == {"commit", "dirty"} and cast["git"] == attempt["git"]
 
     # the next run skips the stored cells and resumes the killed one from its checkpoint
     stamps = {key: (store / f"{key}.json").stat().st_mtime_ns for key in records}
@@ -245,5 +247,6 @@ def test_run_stores_each_run_skips_finished_cells_and_resumes_a_killed_one(tmp_p
     assert again[0] == arm and again[2] is None
     resumed = bench.read_record(again[1])
     assert resumed["timed_from_step"] == 2 and [row["step"] for row in resumed["evaluations"]] == [2, 4]
+    assert [a["from_step"] for a in resumed["attempts"]] == [2]  # the kill's attempt ran outside the harness: not logged
     assert {key: (store / f"{key}.json").stat().st_mtime_ns for key in records} == stamps
     assert [c.key for c in bench.pending_cells(protocol, store)] == [protocol.cells[3].key, protocol.cells[4].key]

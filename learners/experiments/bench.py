@@ -11,7 +11,8 @@ the score rule, the statistics and the decision rule.
 Every finished run becomes one JSON file in the store, ``STORE/<dataset>/<learner>-seed<k>.json``:
 its cell, full learner config, TrainConfig, the dataset's ID, sha256 and
 reference scores, every evaluation row (the controls' columns included), CPU
-and wall seconds, the CPU model, the package versions and git commit, and a
+and wall seconds, the CPU model, the package versions, the git commit of every
+attempt (a killed run resumes, perhaps under later code), and a
 sha256 over its own canonical content. Reading the store recomputes that sha256
 and checks the file against the protocol's cell, so a tampered or misplaced
 file is refused. Runs train in a scratch folder (``runs/bench/<name>/...``)
@@ -28,6 +29,7 @@ import os
 import platform
 import re
 import subprocess
+import sys
 import time
 import traceback
 from collections.abc import Iterator
@@ -278,6 +280,21 @@ def run_folder(scratch: Path, cell: Cell) -> Path:
     return contained(scratch / slug(cell.dataset) / slug(cell.name) / f"seed{cell.seed}", scratch, "the scratch folder")
 
 
+def log_attempt(scratch: Path, cell: Cell, from_step: int) -> list[dict[str, Any]]:
+    """Append this attempt (the step it starts from, the tree it runs, when) to the cell's attempts file beside its run
+    folder, and return every attempt so far: a run resumed across sessions may have run several commits' code."""
+    path = contained(run_folder(scratch, cell).with_name(f"seed{cell.seed}.attempts.json"), scratch, "the scratch folder")
+    try:
+        attempts = json.loads(path.read_text())
+    except (OSError, ValueError):
+        attempts = []
+    now = datetime.now(timezone.utc).isoformat(timespec="seconds")
+    attempts.append({"from_step": from_step, "git": git_state(), "started": now})
+    path.parent.mkdir(parents=True, exist_ok=True)
+    write_atomic(path, json.dumps(attempts, indent=1) + "\n")
+    return attempts
+
+
 def run_cell(protocol: Protocol, cell: Cell, store: Path, scratch: Path) -> Path:
     """Train one cell in its scratch folder (resuming it if present) and write its store file; returns that file."""
     os.environ["OMP_NUM_THREADS"] = "1"
@@ -299,6 +316,7 @@ def run_cell(protocol: Protocol, cell: Cell, store: Path, scratch: Path) -> Path
         raise ProtocolError(f"{cell.describe()}: the protocol requires {cell.requires}, this tree's learner has {wrong}")
     folder = run_folder(scratch, cell)
     timed_from = _logged_step(folder)
+    attempts = log_attempt(scratch, cell, timed_from)
     cpu, wall = time.process_time(), time.perf_counter()
     history = learners.train(learner, dataset, train, learner_name=cell.learner, out_dir=folder, run_config=run_config)
     cpu, wall = time.process_time() - cpu, time.perf_counter() - wall
@@ -323,7 +341,8 @@ def run_cell(protocol: Protocol, cell: Cell, store: Path, scratch: Path) -> Path
         "timed_from_step": timed_from,  # a resumed run's earlier attempts are not in the seconds above
         "cpu_model": cpu_model(),
         "versions": versions(),
-        "git": git_state(),
+        "git": attempts[-1]["git"],  # the tree as this attempt started (each cell runs in a fresh process)
+        "attempts": attempts,  # a killed run's earlier attempts, from the step each resumed at; steps before the first unknown
         "finished": datetime.now(timezone.utc).isoformat(timespec="seconds"),
     }
     return write_record(store, cell, json.loads(json.dumps(record, default=str)))
@@ -364,7 +383,9 @@ def run_benchmark(
             yield (cell, *_attempt(protocol, cell, store, scratch))
         return
     os.environ["OMP_NUM_THREADS"] = "1"  # inherited by the workers
-    with ProcessPoolExecutor(max_workers=workers, initializer=die_with_parent) as pool:
+    # one fresh process per cell (Python 3.11+), so that a cell runs the tree as it is when it starts, which its record names
+    fresh = {"max_tasks_per_child": 1} if sys.version_info >= (3, 11) else {}
+    with ProcessPoolExecutor(max_workers=workers, initializer=die_with_parent, **fresh) as pool:
         futures = {pool.submit(_attempt, protocol, cell, store, scratch): cell for cell in cells}
         for future in as_completed(futures):
             yield (futures[future], *future.result())
