@@ -240,6 +240,7 @@ def test_run_stores_each_run_skips_finished_cells_and_resumes_a_killed_one(tmp_p
     assert cast["cpu_seconds"] > 0 and cast["wall_seconds"] > 0 and cast["cpu_model"] and cast["versions"]["torch"]
     (attempt,) = cast["attempts"]  # one attempt, from step 0, with the tree it ran
     assert attempt["from_step"] == 0 and set(attempt["git"]) == {"commit", "dirty"} and cast["git"] == attempt["git"]
+    assert attempt["cpu"] and attempt["matmul_gflops_fp32"] > 0  # which host, and how fast it was then
 
     # the next run skips the stored cells and resumes the killed one from its checkpoint
     stamps = {key: (store / f"{key}.json").stat().st_mtime_ns for key in records}

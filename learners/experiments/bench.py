@@ -242,13 +242,37 @@ def read_store(protocol: Protocol, store: Path) -> tuple[dict[str, dict[str, Any
 
 
 def cpu_model() -> str:
+    """The CPU's name, with its family, model, clock and vector units where /proc/cpuinfo gives them: virtual machines
+    often name only the vendor ("AMD EPYC"), and hosts behind one name have differed twofold in matmul speed."""
     try:
+        fields = {}
         for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
+            key, _, value = line.partition(":")
+            if not key.strip():
+                break  # the first processor's block ends at its blank line
+            fields[key.strip()] = value.strip()
     except OSError:
-        pass
-    return platform.processor() or platform.machine()
+        return platform.processor() or platform.machine()
+    vectors = " ".join(f for f in ("avx512f", "avx2", "fma", "amx_tile") if f in fields.get("flags", "").split())
+    details = [
+        f"family {fields['cpu family']} model {fields['model']}" if "cpu family" in fields and "model" in fields else "",
+        f"{float(fields['cpu MHz']):.0f} MHz" if "cpu MHz" in fields else "",
+        vectors,
+    ]
+    name = fields.get("model name") or platform.processor() or platform.machine()
+    return f"{name} ({', '.join(d for d in details if d)})" if any(details) else name
+
+
+def matmul_gflops(size: int = 1024, repeats: int = 10) -> float:
+    """One thread's fp32 matmul speed now (about a second): the yardstick for comparing CPU seconds across hosts."""
+    import torch
+
+    a, b = torch.randn(size, size), torch.randn(size, size)
+    a @ b  # warm-up
+    start = time.process_time()
+    for _ in range(repeats):
+        a @ b
+    return round(2 * size**3 * repeats / max(time.process_time() - start, 1e-9) / 1e9, 1)
 
 
 def git_state() -> dict[str, Any]:
@@ -281,7 +305,8 @@ def run_folder(scratch: Path, cell: Cell) -> Path:
 
 
 def log_attempt(scratch: Path, cell: Cell, from_step: int) -> list[dict[str, Any]]:
-    """Append this attempt (the step it starts from, the tree it runs, when) to the cell's attempts file beside its run
+    """Append this attempt (the step it starts from, the tree it runs, when, on which CPU at what one-thread matmul
+    speed) to the cell's attempts file beside its run
     folder, and return every attempt so far: a run resumed across sessions may have run several commits' code."""
     path = contained(run_folder(scratch, cell).with_name(f"seed{cell.seed}.attempts.json"), scratch, "the scratch folder")
     try:
@@ -289,7 +314,7 @@ def log_attempt(scratch: Path, cell: Cell, from_step: int) -> list[dict[str, Any
     except (OSError, ValueError):
         attempts = []
     now = datetime.now(timezone.utc).isoformat(timespec="seconds")
-    attempts.append({"from_step": from_step, "git": git_state(), "started": now})
+    attempts.append({"from_step": from_step, "git": git_state(), "started": now, "cpu": cpu_model(), "matmul_gflops_fp32": matmul_gflops()})
     path.parent.mkdir(parents=True, exist_ok=True)
     write_atomic(path, json.dumps(attempts, indent=1) + "\n")
     return attempts
