@@ -1,6 +1,7 @@
 """The pre-registered benchmark harness on a tiny protocol: order, resume, the store's checks, the statistics, the report."""
 
 import json
+import re
 import warnings
 
 import numpy as np
@@ -110,6 +111,25 @@ def test_dry_run_lists_the_cells_in_order_with_projections(tmp_path):
     hours = {(" ".join(r[3:-4]), int(r[-4])): r[-3] for r in rows}
     assert hours[("BC", 0)] == hours[("BC again", 0)] == "0.00" and hours[("CAST-BCQ", 0)] == "?"  # bc: 4 updates at 4/s
     assert "cells without a rate: 2" in result.output
+
+
+def test_dry_run_scales_the_protocol_rates_by_the_stored_runs_host(tmp_path):
+    path = write_protocol(tmp_path, {**TINY, "projection": {"updates_per_cpu_second": {"bc": {"hopper-3x1": 4.0}}}})
+    protocol = bench.read_protocol(path)
+    (bc,) = [cell for cell in protocol.cells if (cell.name, cell.seed) == ("BC", 0)]
+    bench.write_record(tmp_path / "store", bc, fake_record(protocol, bc, [1.0, 2.0]))  # 10 CPU-s where the rate says 1
+    result = CliRunner().invoke(app, ["bench", "run", str(path), "--dry-run"])
+    assert result.exit_code == 0, result.output
+    row = re.compile(r"\s*\d+\s+\S+\s+\S+\s+(.+?)\s+(\d+)\s+\S+\s+(.+)")  # #, role, dataset, learner, seed, core-h, source
+    source = {(m[1], int(m[2])): m[3] for line in result.output.splitlines() if (m := row.fullmatch(line))}
+    # the same entry's stored run gives its seconds; another entry's rate is scaled by the stored run's 10 / 1
+    assert source == {
+        ("CAST-BCQ", 0): "no rate",
+        ("BC again", 0): "protocol rate x 10.00 (stored runs)",
+        ("CAST-BCQ", 1): "no rate",
+        ("BC", 1): "measured (1 run)",
+    }
+    assert "cells without a rate: 2" in result.output  # CAST-BCQ's: no rate, no run of its own
 
 
 def test_statistics_match_hand_computed_values():

@@ -426,23 +426,54 @@ def evaluation_episodes(protocol: Protocol, controls: int) -> int:
     return sum(train.episodes_at(s) * (1 + (controls if train.controls_at(s) else 0)) for s in steps)
 
 
-def projected_seconds(protocol: Protocol, cell: Cell, records: dict[str, dict[str, Any]]) -> tuple[float | None, str]:
-    """A cell's CPU seconds: measured in the store (same learner entry and dataset), else from the protocol's rates."""
+def _rate_seconds(protocol: Protocol, cell: Cell) -> float | None:
+    """A cell's CPU seconds from the protocol's projection rates (None where it gives none)."""
     steps = protocol.spec["train"]["steps"]
-    measured = [
-        r["cpu_seconds"] * steps / (steps - r["timed_from_step"])
-        for r in records.values()
-        if r["cell"]["name"] == cell.name and r["cell"]["dataset"] == cell.dataset and r["timed_from_step"] < steps
-    ]
-    if measured:
-        return float(np.mean(measured)), f"measured ({len(measured)} run{'s' * (len(measured) > 1)})"
     projection = protocol.spec.get("projection", {})
     task = cell.dataset.split("/")[1] if cell.dataset.count("/") >= 2 else cell.dataset
     rate = projection.get("updates_per_cpu_second", {}).get(cell.learner, {}).get(task)
     if rate is None:
-        return None, "no rate"
+        return None
     episodes = evaluation_episodes(protocol, len(protocol.controls(cell.name)))
-    return steps / rate + episodes * projection.get("evaluation_cpu_seconds_per_episode", 0.0), "protocol rate"
+    return steps / rate + episodes * projection.get("evaluation_cpu_seconds_per_episode", 0.0)
+
+
+def _measured_seconds(protocol: Protocol, record: dict[str, Any]) -> float | None:
+    """A stored run's CPU seconds scaled to the whole budget (its attempt's seconds cover the steps it trained)."""
+    steps = protocol.spec["train"]["steps"]
+    return record["cpu_seconds"] * steps / (steps - record["timed_from_step"]) if record["timed_from_step"] < steps else None
+
+
+def host_factor(protocol: Protocol, records: dict[str, dict[str, Any]]) -> float | None:
+    """How much slower (>1) the stored runs were than the protocol's rates: the median ratio, None without runs."""
+    by_key = {cell.key: cell for cell in protocol.cells}
+    ratios = []
+    for key, record in records.items():
+        measured, rated = _measured_seconds(protocol, record), _rate_seconds(protocol, by_key[key])
+        if measured is not None and rated:
+            ratios.append(measured / rated)
+    return float(np.median(ratios)) if ratios else None
+
+
+def projected_seconds(protocol: Protocol, cell: Cell, records: dict[str, dict[str, Any]]) -> tuple[float | None, str]:
+    """A cell's CPU seconds: measured in the store (same learner entry and dataset), else the protocol's rates scaled
+    by the stored runs' `host_factor` (the projection's rates were measured on one host; hosts differ)."""
+    measured = [
+        seconds
+        for r in records.values()
+        if r["cell"]["name"] == cell.name
+        and r["cell"]["dataset"] == cell.dataset
+        and (seconds := _measured_seconds(protocol, r)) is not None
+    ]
+    if measured:
+        return float(np.mean(measured)), f"measured ({len(measured)} run{'s' * (len(measured) > 1)})"
+    seconds = _rate_seconds(protocol, cell)
+    if seconds is None:
+        return None, "no rate"
+    factor = host_factor(protocol, records)
+    if factor is None:
+        return seconds, "protocol rate"
+    return seconds * factor, f"protocol rate x {factor:.2f} (stored runs)"
 
 
 def dry_run_lines(protocol: Protocol, store: Path, max_runs: int | None = None) -> list[str]:
