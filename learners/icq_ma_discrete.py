@@ -150,6 +150,7 @@ class ICQMADiscrete(TorchLearner):
             "actor_loss": actor_loss.detach(),
             "q_tot_mean": q_tot.mean().detach(),
             "actor_weight_max": actor_weights.max(),
+            "critic_weight_max": omega.max(),  # above 1 / gamma the largest targets feed on themselves (beta vs the Q scale)
         }
 
     @torch.no_grad()

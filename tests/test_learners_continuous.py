@@ -505,6 +505,14 @@ def test_icq_ma_mixing_weights_are_non_negative_and_sum_to_one(spec, hopper):
     assert (w >= 0).all() and torch.allclose(w.sum(dim=0), torch.ones(500))
 
 
+def test_icq_ma_logs_its_largest_critic_weight(spec, hopper):
+    """omega above 1 / gamma makes the largest targets feed on themselves: the metric that shows beta against the Q scale."""
+    _, metrics = trained("icq-ma", spec, hopper, updates=3)
+    assert 1.0 <= float(metrics["critic_weight_max"]) < 1.1  # beta 1000 against a young critic's small values: near 1
+    _, sharp = trained("icq-ma", spec, hopper, updates=3, beta=1e-6)
+    assert float(sharp["critic_weight_max"]) > 10  # nearly all of the batch's weight on one row
+
+
 # --- presets, configs, precision --------------------------------------------------
 def test_presets_and_overrides(spec):
     paper = learners.make("cast-bcq", spec, device="cpu")
