@@ -357,6 +357,15 @@ def _children(pid: int) -> list[int]:
     return found
 
 
+def _signal_state(pid: int) -> str:
+    """A process's state and signal masks (blocked, ignored, caught) from /proc, for a hang's report."""
+    try:
+        lines = Path(f"/proc/{pid}/status").read_text().splitlines()
+    except FileNotFoundError:
+        return "gone"
+    return " ".join(line.replace("\t", "") for line in lines if line.startswith(("State", "SigBlk", "SigIgn", "SigCgt")))
+
+
 def _alive(pid: int) -> bool:
     try:
         return "State:\tZ" not in Path(f"/proc/{pid}/status").read_text()
@@ -389,7 +398,9 @@ def test_11_ctrl_c_ends_the_runs_and_their_workers_within_seconds(tmp_path, mina
         """
     )
     env = {**os.environ, "MINARI_DATASETS_PATH": str(minari_root)}
-    sweep = subprocess.Popen([sys.executable, "-c", script], env=env, stdout=subprocess.PIPE, text=True, start_new_session=True)
+    command = [sys.executable, "-X", "faulthandler", "-c", script]  # a hang dumps its threads' stacks on SIGABRT
+    stderr = (tmp_path / "stderr.txt").open("w")  # a file, not a pipe: nothing the sweep writes there can block it
+    sweep = subprocess.Popen(command, env=env, stdout=subprocess.PIPE, stderr=stderr, text=True, start_new_session=True)
     try:
         deadline = time.time() + 120
         while time.time() < deadline and not all((tmp_path / f"run{s}" / "config.json").exists() for s in range(2)):
@@ -398,12 +409,20 @@ def test_11_ctrl_c_ends_the_runs_and_their_workers_within_seconds(tmp_path, mina
         assert len(workers) >= 2
         os.killpg(sweep.pid, signal.SIGINT)  # Ctrl-C in a terminal: the whole process group
         started = time.time()
-        output, _ = sweep.communicate(timeout=30)
+        try:
+            output, _ = sweep.communicate(timeout=30)
+        except subprocess.TimeoutExpired:
+            states = {pid: _signal_state(pid) for pid in (sweep.pid, *workers)}
+            sweep.send_signal(signal.SIGABRT)
+            sweep.wait(timeout=10)
+            stacks = (tmp_path / "stderr.txt").read_text()[-6000:]
+            pytest.fail(f"the sweep did not end within 30 s of SIGINT; signal state {states}; its stacks:\n{stacks}")
         took = time.time() - started
     finally:
         if sweep.poll() is None:
             os.killpg(sweep.pid, signal.SIGKILL)
             sweep.wait()
+        stderr.close()
     assert sweep.returncode == 130 and "INTERRUPTED" in output and took < 10, (sweep.returncode, output, took)
     deadline = time.time() + 5
     while time.time() < deadline and any(_alive(pid) for pid in workers):
