@@ -385,6 +385,10 @@ def test_11_ctrl_c_ends_the_runs_and_their_workers_within_seconds(tmp_path, mina
     load_dataset("cliffnav/random-v0", progress=False)
     script = textwrap.dedent(
         f"""
+        import signal
+        # a terminal's Ctrl-C reaches a sweep whose SIGINT is at its default; a test run started as a shell's
+        # background job (`pytest &`, nohup) would pass its inherited "ignore SIGINT" on to the sweep (POSIX)
+        signal.signal(signal.SIGINT, signal.default_int_handler)
         from learners.common.training import TrainConfig
         from learners.experiments.runs import Run, execute_all
         runs = [Run("g", "I-BCQ", "i-bcq", {{}}, "cliffnav/random-v0", None, seed, {str(tmp_path)!r} + f"/run{{seed}}",
