@@ -364,7 +364,7 @@ def run_cell(protocol: Protocol, cell: Cell, store: Path, scratch: Path) -> Path
         "cpu_seconds": cpu,
         "wall_seconds": wall,
         "timed_from_step": timed_from,  # a resumed run's earlier attempts are not in the seconds above
-        "cpu_model": cpu_model(),
+        "cpu_model": attempts[-1]["cpu"],  # read once, as this attempt started
         "versions": versions(),
         "git": attempts[-1]["git"],  # the tree as this attempt started (each cell runs in a fresh process)
         "attempts": attempts,  # a killed run's earlier attempts, from the step each resumed at; steps before the first unknown
