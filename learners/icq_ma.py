@@ -7,7 +7,8 @@ mixer on the global state s with a target copy,
 Critic (SARSA-like, implicit constraint):
   y = r + gamma * (1 - done) * omega * Q_tot'(s', a'),   a' the dataset's next joint action,
   omega = batch-softmax(Q_tot'(s', a') / beta) * (number of rows): exp(Q / beta) / Z with Z
-  estimated over the batch rows that have a next action; on an episode's last row
+  estimated over the batch rows that have a next action, optionally scaled by
+  `critic_weight_scale` and clipped at `critic_weight_clip`; on an episode's last row
   (a time limit, no next action in the data) a'_i = the mean action of pi_i(o'_i), omega = 1.
   Q_tot(s, a) <- y.
 Actor (advantage-weighted behavior cloning, decomposed per agent):
@@ -20,6 +21,12 @@ Adapted to continuous actions here: pi_i is a diagonal Gaussian (mean center +
 scale * tanh(.), log std clamped to [-5, 2]) and the advantage's baseline is a
 sample mean; the release's TD(lambda) over episodes is replaced by one-step
 targets, as in I-ICQ. beta = 1000 and alpha = 0.1 are the release's SMAC settings.
+
+Where gamma * omega > 1 for the batch's best rows, their targets feed on themselves
+and the critic diverges: at MuJoCo's reward scale beta = 1000 puts omega near 1.07.
+ICQ's own single-agent MuJoCo code (YiqinYang/ICQ, ICQ_softmax/main.py and its
+ICQ/icq.py) scales omega by 1/2 and clips it at 1, with both temperatures at 600:
+beta=600, alpha=600, critic_weight_scale=0.5, critic_weight_clip=1 reproduce it.
 """
 
 from __future__ import annotations
@@ -58,6 +65,8 @@ class ICQMAConfig:
     beta: float = 1000.0  # critic temperature
     alpha: float = 0.1  # actor temperature
     baseline_samples: int = 10  # samples of pi_i for E_pi Q_i in the advantage
+    critic_weight_scale: float = 1.0  # omega's factor (ICQ's MuJoCo code: 1/2)
+    critic_weight_clip: float | None = None  # omega's ceiling (ICQ's MuJoCo code: 1; None: none, as in its SMAC code)
     log_std_min: float = -5.0
     log_std_max: float = 2.0
     bf16: bool | None = None  # None: where the hardware has fast bf16
@@ -69,6 +78,11 @@ class ICQMAConfig:
             raise ValueError(
                 f"beta and alpha must be positive and baseline_samples >= 1, got {self.beta}, {self.alpha}, {self.baseline_samples}"
             )
+        if self.critic_weight_scale <= 0 or (self.critic_weight_clip is not None and self.critic_weight_clip <= 0):
+            raise ValueError(
+                f"critic_weight_scale and critic_weight_clip must be positive, got {self.critic_weight_scale}, {self.critic_weight_clip}"
+            )
+
 
 
 def advantage_weights(q_taken: torch.Tensor, baseline: torch.Tensor, mixing_weights: torch.Tensor, alpha: float) -> torch.Tensor:
@@ -141,7 +155,9 @@ class ICQMA(TorchLearner):
                 a_next = torch.where(has_next.view(1, b, 1), next_actions, next_mean)
                 w_next, b_next = self.mixing(next_states, self.mixer_target)
                 q_tot_next = (w_next * self._q(self.q_target, next_obs, a_next)).sum(dim=0) + b_next  # (B,)
-                omega = batch_softmax_weights(q_tot_next / cfg.beta, has_next & (batch.not_done > 0))
+                omega = cfg.critic_weight_scale * batch_softmax_weights(q_tot_next / cfg.beta, has_next & (batch.not_done > 0))
+                if cfg.critic_weight_clip is not None:
+                    omega = omega.clamp(max=cfg.critic_weight_clip)
                 y = batch.rewards + cfg.gamma * batch.not_done * torch.where(has_next, omega * q_tot_next, q_tot_next)
             q_i = self._q(self.q, obs, actions)  # (N, B)
             w, bias = self.mixing(states)

@@ -513,6 +513,16 @@ def test_icq_ma_logs_its_largest_critic_weight(spec, hopper):
     assert float(sharp["critic_weight_max"]) > 10  # nearly all of the batch's weight on one row
 
 
+def test_icq_ma_scales_and_clips_its_critic_weights_as_icqs_mujoco_code(spec, hopper):
+    """omega = min(scale * batch-softmax, clip): at most 1 keeps gamma * omega below 1, so no target feeds on itself."""
+    _, sharp = trained("icq-ma", spec, hopper, updates=3, beta=1e-6, critic_weight_clip=1.0)
+    assert float(sharp["critic_weight_max"]) == 1.0  # the row that held nearly all the weight, cut to 1
+    _, flat = trained("icq-ma", spec, hopper, updates=3, beta=1e12, critic_weight_scale=0.5)
+    assert float(flat["critic_weight_max"]) == pytest.approx(0.5)  # every omega 1 before the scale
+    with pytest.raises(ValueError, match="critic_weight_clip"):
+        learners.make("icq-ma", spec, critic_weight_clip=0.0)
+
+
 # --- presets, configs, precision --------------------------------------------------
 def test_presets_and_overrides(spec):
     paper = learners.make("cast-bcq", spec, device="cpu")
