@@ -3,6 +3,7 @@
 import json
 import re
 import warnings
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -271,3 +272,16 @@ def test_run_stores_each_run_skips_finished_cells_and_resumes_a_killed_one(tmp_p
     assert [a["from_step"] for a in resumed["attempts"]] == [2]  # the kill's attempt ran outside the harness: not logged
     assert {key: (store / f"{key}.json").stat().st_mtime_ns for key in records} == stamps
     assert [c.key for c in bench.pending_cells(protocol, store)] == [protocol.cells[3].key, protocol.cells[4].key]
+
+
+def test_the_committed_benchmark_store_verifies_against_its_protocol_in_force():
+    """Every committed run file passes the checks the report makes, under the protocol's last amendment; a file that
+    no amendment keeps (a superseded run) is listed as belonging to no cell, never scored."""
+    folder = Path(__file__).resolve().parents[1] / "examples" / "results" / "mamujoco" / "benchmark"
+    protocol = bench.read_protocol(folder / "PROTOCOL.md")
+    records, extra = bench.read_store(protocol, folder / "store")
+    assert all(path.name.endswith(".superseded.json") for path in extra)
+    for key, record in records.items():
+        cell = next(c for c in protocol.cells if c.key == key)
+        learner_config = record["learner_config"]
+        assert all(learner_config[k] == v for k, v in cell.hyperparameters.items()), key  # the run used what the cell names

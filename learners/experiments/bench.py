@@ -666,7 +666,8 @@ def report_markdown(protocol: Protocol, records: dict[str, dict[str, Any]], extr
     lines += ["## Missing cells", ""]
     lines += [f"- {cell.describe()} ({cell.role})" for cell in missing] or ["None: the protocol is complete."]
     if extra:
-        lines += ["", "Store files that belong to no cell of the protocol in force (not used; the protocol's amendments say why a run was superseded):", ""]
+        why = "not used; the protocol's amendments say why a run was superseded"
+        lines += ["", f"Store files that belong to no cell of the protocol in force ({why}):", ""]
         lines += [f"- `{path.name}` in `{path.parent.name}`" for path in extra]
     lines += ["", "## Runs", "", "| run | CPU s | wall s | CPU model | commit | dataset sha256 |", "|---|---|---|---|---|---|"]
     for cell in protocol.cells:
