@@ -84,7 +84,6 @@ class ICQMAConfig:
             )
 
 
-
 def advantage_weights(q_taken: torch.Tensor, baseline: torch.Tensor, mixing_weights: torch.Tensor, alpha: float) -> torch.Tensor:
     """The actor's weights (N, batch): batch-softmax(w_i(s) (Q_i(o_i, a_i) - E_pi Q_i(o_i, .)) / alpha), mean 1 per agent."""
     advantage = mixing_weights * (q_taken - baseline)
