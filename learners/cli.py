@@ -341,6 +341,8 @@ def register_commands(app: typer.Typer) -> None:
         failed = []
         columns = (TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn())
         with Progress(*columns, console=Console(stderr=True)) as bar:
+            # said once even where no bar is drawn (a log file): what runs, and where a running cell's progress.csv grows
+            bar.console.print(f"{total} runs to go, {workers} at a time, in the protocol's order; run folders in {scratch}")
             task = bar.add_task(f"bench {spec.name}", total=total)
             for cell, path, error in benchmark.run_benchmark(spec, store, scratch, workers, max_runs):
                 if error is None:
