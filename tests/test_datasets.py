@@ -148,10 +148,12 @@ def test_torch_conversion(dataset):
 
 
 def test_unknown_id_suggests_close_ones():
-    with pytest.raises(UnknownDatasetError, match="Did you mean 'cliffnav/random-v0'"):
+    with pytest.raises(UnknownDatasetError, match="Did you mean 'cliffnav/random-v0'") as typo:
         load_dataset("cliffnav/randon-v0")
-    with pytest.raises(UnknownDatasetError):
+    assert "mamujoco/" not in str(typo.value)  # the likely fix alone, not the whole catalogue after it
+    with pytest.raises(UnknownDatasetError, match="Known datasets: cliffnav/random-v0, ") as nothing_close:
         build_dataset("nothing/here-v0")
+    assert "Did you mean" not in str(nothing_close.value)
 
 
 def test_list_datasets_shows_known_and_local():

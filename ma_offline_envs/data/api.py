@@ -29,8 +29,9 @@ def unknown(dataset_id: str, root: PathLike | None = None) -> UnknownDatasetErro
     close = difflib.get_close_matches(dataset_id, same_namespace, n=3, cutoff=0.6) or difflib.get_close_matches(
         dataset_id, candidates, n=3, cutoff=0.6
     )
-    hint = f" Did you mean {', '.join(repr(c) for c in close)}?" if close else ""
-    return UnknownDatasetError(f"unknown dataset {dataset_id!r}.{hint} Known datasets: {', '.join(DATASETS)} (`ma-offline list`).")
+    if close:  # the likely fix; the whole catalogue (46 IDs) would bury it
+        return UnknownDatasetError(f"unknown dataset {dataset_id!r}. Did you mean {', '.join(map(repr, close))}? (all: `ma-offline list`)")
+    return UnknownDatasetError(f"unknown dataset {dataset_id!r}. Known datasets: {', '.join(DATASETS)} (`ma-offline list`).")
 
 
 def _rich_progress(total: int, label: str, *, transient: bool = False) -> tuple[Callable[[], None], Callable[[], None]]:
