@@ -356,6 +356,21 @@ def register_commands(app: typer.Typer) -> None:
             raise typer.Exit(1)
         console.print(f"{total} runs stored in {store}; `ma-offline bench report {protocol}` makes the report")
 
+    @bench.command("status")
+    def bench_status(
+        protocol: Annotated[Path, typer.Argument(help="The protocol file, e.g. examples/results/mamujoco/benchmark/PROTOCOL.md.")],
+        store: Annotated[Optional[Path], typer.Option(help="The results store (default: store/ beside the protocol).")] = None,  # noqa: UP045
+        scratch: Annotated[Optional[Path], typer.Option(help="Run folders (default: runs/bench/NAME).")] = None,  # noqa: UP045
+    ) -> None:
+        """Where a (background) benchmark stands: cells stored, runs begun with their last step and return, the next cells."""
+        from learners.experiments import bench as benchmark
+
+        spec = benchmark.read_protocol(protocol)
+        store = store if store is not None else protocol.parent / "store"
+        scratch = scratch if scratch is not None else Path("runs") / "bench" / benchmark.slug(spec.name)
+        for line in benchmark.status_lines(spec, store, scratch):
+            typer.echo(line)
+
     @bench.command("report")
     def bench_report(
         protocol: Annotated[Path, typer.Argument(help="The protocol file, e.g. examples/results/mamujoco/benchmark/PROTOCOL.md.")],

@@ -251,6 +251,11 @@ def test_run_stores_each_run_skips_finished_cells_and_resumes_a_killed_one(tmp_p
     run_config = {"label": arm.name, "preset": "cpu", "hyperparameters": {}}
     train(learner, dataset, partial, learner_name="bc", out_dir=bench.run_folder(scratch, arm), run_config=run_config)
 
+    status = bench.status_lines(protocol, store, scratch)
+    assert status[0] == "protocol tiny: 0 of 5 cells in the store (decisive 0/4, arm 0/1)"
+    assert any(line.startswith("  BC again on test/hopper-3x1/tiny-v0 seed 0: step 2 of 4, return ") for line in status)
+    assert status[-4:-1] == ["next to start:", f"  CAST-BCQ on {DATASET} seed 0 (decisive)", f"  BC on {DATASET} seed 0 (decisive)"]
+
     done = list(bench.run_benchmark(protocol, store, scratch, workers=2, max_runs=2, progress=False))
     assert sorted((cell.name, cell.seed, error) for cell, _, error in done) == [("BC", 0, None), ("CAST-BCQ", 0, None)]
     records, _ = bench.read_store(protocol, store)

@@ -22,6 +22,7 @@ the report never reads the scratch folders.
 
 from __future__ import annotations
 
+import csv
 import hashlib
 import json
 import math
@@ -499,6 +500,49 @@ def dry_run_lines(protocol: Protocol, store: Path, max_runs: int | None = None) 
     summary = ", ".join(f"{role} {hours:.1f}" for role, hours in totals.items())
     without = f"; cells without a rate: {unknown}" if unknown else ""
     lines.append(f"projected core-hours: {sum(totals.values()):.1f} ({summary or 'none'}){without}")
+    return lines
+
+
+def _last_row(progress: Path) -> dict[str, str] | None:
+    """The last evaluation row of a run folder's progress.csv, or None."""
+    try:
+        rows = list(csv.DictReader(progress.read_text().splitlines()))
+    except (OSError, csv.Error):
+        return None
+    return rows[-1] if rows else None
+
+
+def status_lines(protocol: Protocol, store: Path, scratch: Path) -> list[str]:
+    """Where the benchmark stands: the cells stored, by role, and every unstored cell that has a run folder, with its
+    last logged step and return and how long ago it last logged (a folder that stopped logging is a killed run's, which
+    `run` resumes), then the next cells to start."""
+    records, extra = read_store(protocol, store)
+    roles = dict.fromkeys(cell.role for cell in protocol.cells)
+    counts = ", ".join(
+        f"{role} {sum(c.key in records for c in protocol.cells if c.role == role)}/{sum(c.role == role for c in protocol.cells)}"
+        for role in roles
+    )
+    lines = [f"protocol {protocol.name}: {len(records)} of {len(protocol.cells)} cells in the store ({counts})"]
+    if extra:
+        lines.append(f"store files of no cell (superseded, unscored): {len(extra)}")
+    steps, now = protocol.spec["train"]["steps"], time.time()
+    begun, fresh = [], []
+    for cell in protocol.cells:
+        if cell.key in records:
+            continue
+        progress = run_folder(scratch, cell) / "progress.csv"
+        row = _last_row(progress) if progress.exists() else None
+        if row is None:
+            fresh.append(cell)
+            continue
+        minutes = (now - progress.stat().st_mtime) / 60
+        try:
+            score = f"{float(row.get('return_mean') or 'nan'):.1f}"
+        except ValueError:
+            score = "?"
+        begun.append(f"  {cell.describe()}: step {row.get('step')} of {steps}, return {score}, logged {minutes:.0f} min ago")
+    lines += [f"begun, not stored ({scratch}):", *begun] if begun else [f"no unstored cell has a run folder in {scratch}"]
+    lines += ["next to start:", *[f"  {cell.describe()} ({cell.role})" for cell in fresh[:3]]] if fresh else ["every cell has begun"]
     return lines
 
 
