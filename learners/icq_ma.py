@@ -20,13 +20,18 @@ Acting: the mean of pi_i(o_i), clamped to the action box; decentralized.
 Adapted to continuous actions here: pi_i is a diagonal Gaussian (mean center +
 scale * tanh(.), log std clamped to [-5, 2]) and the advantage's baseline is a
 sample mean; the release's TD(lambda) over episodes is replaced by one-step
-targets, as in I-ICQ. beta = 1000 and alpha = 0.1 are the release's SMAC settings.
+targets, as in I-ICQ.
 
-Where gamma * omega > 1 for the batch's best rows, their targets feed on themselves
-and the critic diverges: at MuJoCo's reward scale beta = 1000 puts omega near 1.07.
-ICQ's own single-agent MuJoCo code (YiqinYang/ICQ, ICQ_softmax/main.py and its
-ICQ/icq.py) scales omega by 1/2 and clips it at 1, with both temperatures at 600:
-beta=600, alpha=600, critic_weight_scale=0.5, critic_weight_clip=1 reproduce it.
+Temperatures: the defaults are those of ICQ's own continuous-control (MuJoCo) code
+(YiqinYang/ICQ, ICQ_softmax/main.py and its ICQ/icq.py): beta = alpha = 600, omega
+halved (`critic_weight_scale`) and clipped at 1 (`critic_weight_clip`). The SMAC
+release's beta = 1000, alpha = 0.1, unscaled and unclipped (the discrete ICQ-MA's
+defaults; pass critic_weight_scale=1, critic_weight_clip=None) diverge at MuJoCo's
+reward scale: where gamma * omega > 1 for the batch's best rows their targets feed
+on themselves (omega near 1.07 on Hopper's returns-to-go; Q_tot reached 4.8e6 in
+1e4 updates), and alpha = 0.1 puts nearly a whole batch's weight on one row. With
+the defaults omega stays near 0.5 (an effective discount near 0.5) and the actor's
+weights near 1, so the learner is close to behavior cloning on Hopper.
 """
 
 from __future__ import annotations
@@ -52,7 +57,7 @@ from ma_offline_envs import TorchBatch
 
 @dataclass(frozen=True)
 class ICQMAConfig:
-    """Defaults: the release's critic sizes (the "paper" preset) and ICQ's SMAC temperatures."""
+    """Defaults: the release's critic sizes (the "paper" preset) and ICQ's continuous-control temperatures and weights."""
 
     PRESETS: ClassVar[dict[str, dict[str, Any]]] = {"paper": {}, "cpu": {"actor_hidden": (256, 256), "critic_hidden": (256, 256)}}
 
@@ -62,11 +67,11 @@ class ICQMAConfig:
     lr: float = 1e-3
     gamma: float = 0.99
     tau: float = 0.005
-    beta: float = 1000.0  # critic temperature
-    alpha: float = 0.1  # actor temperature
+    beta: float = 600.0  # critic temperature (ICQ's MuJoCo code; its SMAC release: 1000)
+    alpha: float = 600.0  # actor temperature (ICQ's MuJoCo code; its SMAC release: 0.1)
     baseline_samples: int = 10  # samples of pi_i for E_pi Q_i in the advantage
-    critic_weight_scale: float = 1.0  # omega's factor (ICQ's MuJoCo code: 1/2)
-    critic_weight_clip: float | None = None  # omega's ceiling (ICQ's MuJoCo code: 1; None: none, as in its SMAC code)
+    critic_weight_scale: float = 0.5  # omega's factor (ICQ's MuJoCo code; its SMAC release: 1)
+    critic_weight_clip: float | None = 1.0  # omega's ceiling (ICQ's MuJoCo code; None, none, as its SMAC release)
     log_std_min: float = -5.0
     log_std_max: float = 2.0
     bf16: bool | None = None  # None: where the hardware has fast bf16

@@ -507,18 +507,23 @@ def test_icq_ma_mixing_weights_are_non_negative_and_sum_to_one(spec, hopper):
 
 def test_icq_ma_logs_its_largest_critic_weight(spec, hopper):
     """omega above 1 / gamma makes the largest targets feed on themselves: the metric that shows beta against the Q scale."""
-    _, metrics = trained("icq-ma", spec, hopper, updates=3)
+    smac = {"beta": 1000.0, "alpha": 0.1, "critic_weight_scale": 1.0, "critic_weight_clip": None}  # the SMAC release's
+    _, metrics = trained("icq-ma", spec, hopper, updates=3, **smac)
     assert 1.0 <= float(metrics["critic_weight_max"]) < 1.1  # beta 1000 against a young critic's small values: near 1
-    _, sharp = trained("icq-ma", spec, hopper, updates=3, beta=1e-6)
+    _, sharp = trained("icq-ma", spec, hopper, updates=3, **{**smac, "beta": 1e-6})
     assert float(sharp["critic_weight_max"]) > 10  # nearly all of the batch's weight on one row
 
 
 def test_icq_ma_scales_and_clips_its_critic_weights_as_icqs_mujoco_code(spec, hopper):
     """omega = min(scale * batch-softmax, clip): at most 1 keeps gamma * omega below 1, so no target feeds on itself."""
-    _, sharp = trained("icq-ma", spec, hopper, updates=3, beta=1e-6, critic_weight_clip=1.0)
-    assert float(sharp["critic_weight_max"]) == 1.0  # the row that held nearly all the weight, cut to 1
-    _, flat = trained("icq-ma", spec, hopper, updates=3, beta=1e12, critic_weight_scale=0.5)
+    config = learners.make("icq-ma", spec, device="cpu").config  # the defaults are ICQ's MuJoCo code's
+    assert (config.beta, config.alpha, config.critic_weight_scale, config.critic_weight_clip) == (600.0, 600.0, 0.5, 1.0)
+    _, sharp = trained("icq-ma", spec, hopper, updates=3, beta=1e-6)
+    assert float(sharp["critic_weight_max"]) == 1.0  # the row that held nearly all the weight (0.5 x 256), cut to 1
+    _, flat = trained("icq-ma", spec, hopper, updates=3, beta=1e12)
     assert float(flat["critic_weight_max"]) == pytest.approx(0.5)  # every omega 1 before the scale
+    _, unclipped = trained("icq-ma", spec, hopper, updates=3, beta=1e-6, critic_weight_scale=1.0, critic_weight_clip=None)
+    assert float(unclipped["critic_weight_max"]) > 10
     with pytest.raises(ValueError, match="critic_weight_clip"):
         learners.make("icq-ma", spec, critic_weight_clip=0.0)
 
