@@ -210,6 +210,9 @@ def test_report_lists_missing_cells_and_applies_the_decision_rule(tmp_path):
     assert "| CAST-BCQ [vae_mode] | 2 | 5.0 |  | 5.00 [5.00, 5.00] | 5.0, 5.0 |" in text
     assert "| BC | 1 | 15.0 |  | 15.00 [15.00, 15.00] | 15.0 |" in text
     assert "| CAST-BCQ [joint_greedy] | 0 |  |  |  |  |" in text  # planned, but no run recorded that control
+    # paired by seed: 50 - 5 and 70 - 5, mean 55 with the two differences as the interval's ends, ahead on both seeds
+    assert f"| CAST-BCQ - CAST-BCQ [vae_mode] | `{DATASET}` | 2 | 55.00 [45.00, 65.00] | 2 of 2 |" in text
+    assert "CAST-BCQ - CAST-BCQ [joint_greedy]" not in text  # no run recorded it
     assert (tmp_path / "performance-profile.png").read_bytes()[:4] == b"\x89PNG"
     assert (tmp_path / "curves-test-hopper-3x1-tiny-v0.png").read_bytes()[:4] == b"\x89PNG"
 
@@ -290,3 +293,14 @@ def test_the_committed_benchmark_store_verifies_against_its_protocol_in_force():
         cell = next(c for c in protocol.cells if c.key == key)
         learner_config = record["learner_config"]
         assert all(learner_config[k] == v for k, v in cell.hyperparameters.items()), key  # the run used what the cell names
+
+
+def test_paired_entries_are_each_learner_against_its_controls_and_an_arm_against_its_plain_entry(tmp_path):
+    arm = json.loads(json.dumps(TINY))
+    arm["learners"]["BC again"]["hyperparameters"] = {"observations": "state"}
+    protocol = bench.read_protocol(write_protocol(tmp_path, arm))
+    assert bench.paired_entries(protocol) == [
+        ("CAST-BCQ", "CAST-BCQ [vae_mode]"),
+        ("CAST-BCQ", "CAST-BCQ [joint_greedy]"),
+        ("BC again", "BC"),
+    ]

@@ -629,6 +629,51 @@ def verdict(protocol: Protocol, scores: Scores, options: dict[str, Any]) -> tupl
     return holds, lines
 
 
+def paired_entries(protocol: Protocol) -> list[tuple[str, str]]:
+    """(entry, reference) pairs run on the same seeds, whose per-seed difference says what one change does: a learner
+    against each of its controls (its own runs executed otherwise), and an entry with hyperparameters against the entry
+    of the same learner without any (the arm: the same learner reading the state)."""
+    learners_spec = protocol.spec["learners"]
+    plain = {entry["learner"]: name for name, entry in learners_spec.items() if not entry.get("hyperparameters")}
+    pairs = [(name, f"{name} [{control}]") for name in learners_spec for control in protocol.controls(name)]
+    pairs += [
+        (name, plain[entry["learner"]])
+        for name, entry in learners_spec.items()
+        if entry.get("hyperparameters") and entry["learner"] in plain
+    ]
+    return pairs
+
+
+def paired_lines(protocol: Protocol, scores: Scores, options: dict[str, Any]) -> list[str]:
+    """Per task, the mean over shared seeds of (entry - reference) in normalized score, its interval, and how many
+    seeds the entry is ahead in: a paired comparison, tighter than comparing the two entries' spreads."""
+    level = f"{100 * options['confidence']:.0f}%"
+    lines = [
+        "## Paired by seed: what one change does",
+        "",
+        f"Normalized score of the first minus the second on the same seeds, mean [{level} bootstrap over seeds], and the",
+        "seeds on which the first is ahead. A control is the same runs executed otherwise; an arm entry differs from its",
+        "learner's plain entry only in its hyperparameters.",
+        "",
+        "| first - second | task | seeds | mean difference | first ahead |",
+        "|---|---|---|---|---|",
+    ]
+    rows = 0
+    for first, second in paired_entries(protocol):
+        for dataset in _datasets(protocol):
+            a, b = scores.runs.get((dataset, first), {}), scores.runs.get((dataset, second), {})
+            seeds = sorted(set(a) & set(b))
+            if not seeds:
+                continue
+            differences = np.array([a[s] - b[s] for s in seeds])
+            estimate = stats.mean_estimate(differences, **options)
+            lines.append(
+                f"| {first} - {second} | `{dataset}` | {len(seeds)} | {estimate} | {int((differences > 0).sum())} of {len(seeds)} |"
+            )
+            rows += 1
+    return lines + ([] if rows else ["| (no pair has runs on a shared seed yet) | | | | |"]) + [""]
+
+
 def _bootstrap_options(protocol: Protocol) -> dict[str, Any]:
     s = protocol.spec["statistics"]
     return {"resamples": s["bootstrap_resamples"], "seed": s["bootstrap_seed"], "confidence": s["confidence"]}
@@ -706,7 +751,8 @@ def report_markdown(protocol: Protocol, records: dict[str, dict[str, Any]], extr
             cells.append("" if mine is None or theirs is None else str(stats.improvement_estimate(mine, theirs, **options)))
         if any(cells):
             lines.append(f"| {entry} | " + " | ".join(cells) + " |")
-    lines += ["", "## Figures", "", *[f"![{name}]({name})" for name in figures], ""]
+    lines += ["", *paired_lines(protocol, scores, options)]
+    lines += ["## Figures", "", *[f"![{name}]({name})" for name in figures], ""]
     lines += ["## Missing cells", ""]
     lines += [f"- {cell.describe()} ({cell.role})" for cell in missing] or ["None: the protocol is complete."]
     if extra:
