@@ -203,7 +203,8 @@ def test_report_lists_missing_cells_and_applies_the_decision_rule(tmp_path):
     assert "INTERIM: 3 of 5 cells in the store" in text
     assert "- BC again on test/hopper-3x1/tiny-v0 seed 0 (arm)" in text and "- BC on test/hopper-3x1/tiny-v0 seed 1 (decisive)" in text
     # CAST-BCQ's runs score 50 and 70, BC's one run 15: every pair won, so even the interval's lower bound is 1
-    assert "INTERIM (1 decisive cells missing): on the runs so far, the paper's claim **holds**" in text
+    assert "INTERIM (1 decisive cells missing; 1-2 of 2 seeds per task and learner): on the runs so far" in text
+    assert "the paper's claim **holds**" in text
     assert "- P(CAST-BCQ > BC) = 1.00 [1.00, 1.00]: lower bound above 0.5" in text
     # scores: CAST-BCQ 50 and 70 (mean 60), its VAE-mode control 5, BC 15; the paper's number beside ours
     assert "| CAST-BCQ | 2 | 60.0 | 1234.5 | 60.00 [50.00, 70.00] | 50.0, 70.0 |" in text

@@ -705,7 +705,13 @@ def report_markdown(protocol: Protocol, records: dict[str, dict[str, Any]], extr
     statement = "holds" if holds else "does not hold at this budget"
     if holds is None:
         statement = "cannot be decided yet"
-    prefix = f"INTERIM ({len(decisive_missing)} {rule['role']} cells missing): on the runs so far, " if decisive_missing else ""
+    prefix = ""
+    if decisive_missing:
+        planned = max(g["seeds"] for g in protocol.spec["groups"] if g["role"] == rule["role"])
+        counts = [len(scores.runs.get((d, e), {})) for d in _datasets(protocol, rule["role"]) for e in [rule["method"], *rule["baselines"]]]
+        seeds = f"{min(counts)}" if min(counts) == max(counts) else f"{min(counts)}-{max(counts)}"
+        so_far = f"{seeds} of {planned} seeds per task and learner"
+        prefix = f"INTERIM ({len(decisive_missing)} {rule['role']} cells missing; {so_far}): on the runs so far, "
     lines += [
         f"{prefix}the paper's claim **{statement}**: the rule asks that on the {rule['role']} tasks the lower bound of "
         f"P({rule['method']} > X) exceed {rule['lower_bound_above']} for each X of {', '.join(rule['baselines'])}.",
