@@ -3,6 +3,7 @@
 import json
 import re
 import warnings
+from datetime import datetime
 from pathlib import Path
 
 import numpy as np
@@ -305,3 +306,17 @@ def test_paired_entries_are_each_learner_against_its_controls_and_an_arm_against
         ("CAST-BCQ", "CAST-BCQ [joint_greedy]"),
         ("BC again", "BC"),
     ]
+
+
+def test_status_tells_the_minutes_left_at_the_last_attempts_pace(tmp_path):
+    protocol = bench.read_protocol(write_protocol(tmp_path))
+    cell = protocol.cells[0]
+    attempts = bench.run_folder(tmp_path, cell).with_name(f"seed{cell.seed}.attempts.json")
+    attempts.parent.mkdir(parents=True)
+    earlier, last = {"from_step": 0, "started": "2026-12-21T00:00:00+00:00"}, {"from_step": 2000, "started": "2026-12-21T10:00:00+00:00"}
+    attempts.write_text(json.dumps([earlier, last]))
+    start = datetime.fromisoformat("2026-12-21T10:00:00+00:00").timestamp()
+    # the last attempt went from step 2000 to 4000 in 20 minutes: 6000 steps more take 60, 5 of them passed since its log
+    assert bench.minutes_left(tmp_path, cell, 4000, 10_000, start + 1200, start + 1500) == ", about 55 min to go"
+    assert bench.minutes_left(tmp_path, cell, 2000, 10_000, start + 60, start + 90) == ""  # no step of its own yet
+    assert bench.minutes_left(tmp_path, protocol.cells[1], 4000, 10_000, start, start) == ""  # no attempts file

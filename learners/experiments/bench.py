@@ -512,6 +512,22 @@ def _last_row(progress: Path) -> dict[str, str] | None:
     return rows[-1] if rows else None
 
 
+def minutes_left(scratch: Path, cell: Cell, step: int, steps: int, logged_at: float, now: float) -> str:
+    """ ", about N min to go" at the pace of the cell's last attempt (its steps over the time from its start to its last
+    log, evaluations included), less the time since that log; "" before the attempt has logged a step."""
+    try:
+        attempts = json.loads(run_folder(scratch, cell).with_name(f"seed{cell.seed}.attempts.json").read_text())
+        last = attempts[-1]
+        started = datetime.fromisoformat(last["started"]).timestamp()
+        done = step - int(last["from_step"])
+    except (OSError, ValueError, KeyError, IndexError, TypeError):
+        return ""
+    if done <= 0 or logged_at <= started:
+        return ""
+    left = (steps - step) * (logged_at - started) / done - (now - logged_at)
+    return f", about {max(left, 0.0) / 60:.0f} min to go"
+
+
 def status_lines(protocol: Protocol, store: Path, scratch: Path) -> list[str]:
     """Where the benchmark stands: the cells stored, by role, and every unstored cell that has a run folder, with its
     last logged step and return and how long ago it last logged (a folder that stopped logging is a killed run's, which
@@ -540,7 +556,8 @@ def status_lines(protocol: Protocol, store: Path, scratch: Path) -> list[str]:
             score = f"{float(row.get('return_mean') or 'nan'):.1f}"
         except ValueError:
             score = "?"
-        begun.append(f"  {cell.describe()}: step {row.get('step')} of {steps}, return {score}, logged {minutes:.0f} min ago")
+        pace = minutes_left(scratch, cell, int(row.get("step") or 0), steps, progress.stat().st_mtime, now)
+        begun.append(f"  {cell.describe()}: step {row.get('step')} of {steps}, return {score}, logged {minutes:.0f} min ago{pace}")
     lines += [f"begun, not stored ({scratch}):", *begun] if begun else [f"no unstored cell has a run folder in {scratch}"]
     lines += ["next to start:", *[f"  {cell.describe()} ({cell.role})" for cell in fresh[:3]]] if fresh else ["every cell has begun"]
     return lines
