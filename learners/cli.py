@@ -336,7 +336,7 @@ def register_commands(app: typer.Typer) -> None:
             for line in benchmark.dry_run_lines(spec, store, max_runs):
                 typer.echo(line)
             return
-        scratch = scratch if scratch is not None else Path("runs") / "bench" / benchmark.slug(spec.name)
+        scratch = scratch if scratch is not None else benchmark.default_scratch(spec)
         total = len(benchmark.pending_cells(spec, store)[:max_runs])
         failed = []
         columns = (TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn())
@@ -367,7 +367,7 @@ def register_commands(app: typer.Typer) -> None:
 
         spec = benchmark.read_protocol(protocol)
         store = store if store is not None else protocol.parent / "store"
-        scratch = scratch if scratch is not None else Path("runs") / "bench" / benchmark.slug(spec.name)
+        scratch = scratch if scratch is not None else benchmark.default_scratch(spec)
         for line in benchmark.status_lines(spec, store, scratch):
             typer.echo(line)
 

@@ -292,24 +292,43 @@ def git_state() -> dict[str, Any]:
     return {"commit": commit, "dirty": None if changes is None else bool(changes)}
 
 
+def _last_row(progress: Path) -> dict[str, str] | None:
+    """The last evaluation row of a run folder's progress.csv, or None (no file, or no row yet)."""
+    try:
+        rows = list(csv.DictReader(progress.read_text().splitlines()))
+    except (OSError, csv.Error):
+        return None
+    return rows[-1] if rows else None
+
+
 def _logged_step(folder: Path) -> int:
     """The last step a run folder's progress.csv records (0 for a fresh folder): where this attempt's timing starts."""
+    row = _last_row(folder / "progress.csv")
     try:
-        lines = (folder / "progress.csv").read_text().splitlines()
-        return int(lines[-1].split(",", 1)[0]) if len(lines) > 1 else 0
-    except (OSError, ValueError):
+        return int(row["step"]) if row else 0
+    except (KeyError, TypeError, ValueError):
         return 0
+
+
+def default_scratch(protocol: Protocol) -> Path:
+    """Where `run` keeps the protocol's run folders unless told otherwise."""
+    return Path("runs") / "bench" / slug(protocol.name)
 
 
 def run_folder(scratch: Path, cell: Cell) -> Path:
     return contained(scratch / slug(cell.dataset) / slug(cell.name) / f"seed{cell.seed}", scratch, "the scratch folder")
 
 
+def attempts_file(scratch: Path, cell: Cell) -> Path:
+    """The cell's attempts log, beside its run folder."""
+    return contained(run_folder(scratch, cell).with_name(f"seed{cell.seed}.attempts.json"), scratch, "the scratch folder")
+
+
 def log_attempt(scratch: Path, cell: Cell, from_step: int) -> list[dict[str, Any]]:
     """Append this attempt (the step it starts from, the tree it runs, when, on which CPU at what one-thread matmul
     speed) to the cell's attempts file beside its run
     folder, and return every attempt so far: a run resumed across sessions may have run several commits' code."""
-    path = contained(run_folder(scratch, cell).with_name(f"seed{cell.seed}.attempts.json"), scratch, "the scratch folder")
+    path = attempts_file(scratch, cell)
     try:
         attempts = json.loads(path.read_text())
     except (OSError, ValueError):
@@ -503,20 +522,11 @@ def dry_run_lines(protocol: Protocol, store: Path, max_runs: int | None = None) 
     return lines
 
 
-def _last_row(progress: Path) -> dict[str, str] | None:
-    """The last evaluation row of a run folder's progress.csv, or None."""
-    try:
-        rows = list(csv.DictReader(progress.read_text().splitlines()))
-    except (OSError, csv.Error):
-        return None
-    return rows[-1] if rows else None
-
-
 def minutes_left(scratch: Path, cell: Cell, step: int, steps: int, logged_at: float, now: float) -> str:
     """ ", about N min to go" at the pace of the cell's last attempt (its steps over the time from its start to its last
     log, evaluations included), less the time since that log; "" before the attempt has logged a step."""
     try:
-        attempts = json.loads(run_folder(scratch, cell).with_name(f"seed{cell.seed}.attempts.json").read_text())
+        attempts = json.loads(attempts_file(scratch, cell).read_text())
         last = attempts[-1]
         started = datetime.fromisoformat(last["started"]).timestamp()
         done = step - int(last["from_step"])
@@ -547,16 +557,17 @@ def status_lines(protocol: Protocol, store: Path, scratch: Path) -> list[str]:
         if cell.key in records:
             continue
         progress = run_folder(scratch, cell) / "progress.csv"
-        row = _last_row(progress) if progress.exists() else None
+        row = _last_row(progress)
         if row is None:
             fresh.append(cell)
             continue
-        minutes = (now - progress.stat().st_mtime) / 60
+        logged_at = progress.stat().st_mtime
+        minutes = (now - logged_at) / 60
         try:
             score = f"{float(row.get('return_mean') or 'nan'):.1f}"
         except ValueError:
             score = "?"
-        pace = minutes_left(scratch, cell, int(row.get("step") or 0), steps, progress.stat().st_mtime, now)
+        pace = minutes_left(scratch, cell, int(row.get("step") or 0), steps, logged_at, now)
         begun.append(f"  {cell.describe()}: step {row.get('step')} of {steps}, return {score}, logged {minutes:.0f} min ago{pace}")
     lines += [f"begun, not stored ({scratch}):", *begun] if begun else [f"no unstored cell has a run folder in {scratch}"]
     lines += ["next to start:", *[f"  {cell.describe()} ({cell.role})" for cell in fresh[:3]]] if fresh else ["every cell has begun"]
