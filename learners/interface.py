@@ -30,7 +30,8 @@ from ma_offline_envs import MultiAgentDataset, TorchBatch
 
 @dataclass(frozen=True)
 class LearnerSpec:
-    """What a learner may know about the task: agents, spaces, default actions, whether actions come with masks."""
+    """What a learner may know about the task: agents, spaces, default actions, whether actions come with masks,
+    and the range of the data's episode returns (for reward normalizations such as IQL's)."""
 
     agents: list[str]
     observation_spaces: dict[str, spaces.Space]
@@ -38,6 +39,7 @@ class LearnerSpec:
     state_space: spaces.Space
     default_actions: dict[str, np.ndarray]
     action_masks: bool = False  # the data and the environment report which actions are available (SMAX)
+    return_range: tuple[float, float] | None = None  # the data's lowest and highest episode return; None: not known
 
     @classmethod
     def from_dataset(cls, dataset: MultiAgentDataset) -> LearnerSpec:
@@ -48,6 +50,7 @@ class LearnerSpec:
             state_space=dataset.state_space,
             default_actions=dataset.default_actions,
             action_masks=dataset.action_masks is not None,
+            return_range=(float(dataset.episode_returns.min()), float(dataset.episode_returns.max())),
         )
 
 

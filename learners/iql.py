@@ -17,11 +17,13 @@ pi_i: mean = center + half-range * tanh(f_i(o_i)), a state-independent log std
 (a parameter, clamped to [-20, 2]), as CORL's IQL for the MuJoCo tasks.
 Defaults (the "paper" preset): the paper's MuJoCo locomotion settings, tau = 0.7,
 beta = 3.0, 256-256 networks, Adam lr 3e-4, gamma 0.99, target tau 0.005, the
-advantage weight clipped at 100 (its batch, 256, is the training loop's). "cpu"
-is the same. Deviations: no cosine decay of the actor's learning rate (the
-learner does not know the training budget at construction); rewards are not
-rescaled by 1000 / (max return - min return) and observations not normalized
-(the learner is built from the task's spaces, before it sees the data); one
+advantage weight clipped at 100 (its batch, 256, is the training loop's), and
+its locomotion reward normalization: rewards times 1000 / (max - min episode
+return of the dataset), from `LearnerSpec.return_range` (`return_span` = 1000;
+0 leaves rewards as they are). Without it, advantages carry the raw reward
+scale and exp(beta * A) sits at its clip for most rows. "cpu" is the same.
+Deviations: no cosine decay of the actor's learning rate (the learner does not
+know the training budget at construction); observations not normalized; one
 Adam over all networks with one backward pass (the three losses touch disjoint
 parameters, so this equals three optimizers with the same learning rate).
 """
@@ -61,6 +63,7 @@ class IQLConfig:
     expectile: float = 0.7  # IQL's tau in L2^tau
     beta: float = 3.0  # inverse temperature of the advantage weights
     max_weight: float = 100.0  # exp(beta A) is clipped here
+    return_span: float = 1000.0  # rewards are scaled so that the data's episode returns span this much; 0: unscaled
     log_std_min: float = -20.0
     log_std_max: float = 2.0
     centralized: bool = False  # Q(o, a) and V(o) on the joint observation and action
@@ -73,11 +76,28 @@ class IQLConfig:
             raise ValueError(f"expectile must be in (0, 1), got {self.expectile}")
         if self.beta < 0 or self.max_weight <= 0 or self.lr <= 0:
             raise ValueError("beta must be >= 0, max_weight and lr positive")
+        if self.return_span < 0:
+            raise ValueError(f"return_span must be >= 0 (0: rewards unscaled), got {self.return_span}")
 
 
 def advantage_weights(advantage: torch.Tensor, beta: float, max_weight: float) -> torch.Tensor:
     """IQL's actor weights min(exp(beta * A), max_weight)."""
     return torch.exp(beta * advantage).clamp(max=max_weight)
+
+
+def reward_scale(return_range: tuple[float, float] | None, return_span: float) -> float | None:
+    """IQL's locomotion normalization: the factor that makes the data's episode returns span `return_span`
+    (1 for a span of 0); None where the range is not known (a spec made without the data: it can act, not train)."""
+    if return_span == 0:
+        return 1.0
+    if return_range is None:
+        return None
+    low, high = return_range
+    if not high > low:
+        raise ValueError(
+            f"IQL cannot scale rewards by return_span / (max - min episode return): every episode returns {low}; pass return_span=0"
+        )
+    return return_span / (high - low)
 
 
 class IQL(TorchLearner):
@@ -86,6 +106,7 @@ class IQL(TorchLearner):
 
     def __init__(self, spec: LearnerSpec, seed: int = 0, preset: str = "paper", **config: Any):
         self.config = cfg = build_config(IQLConfig, preset, config)
+        self.reward_scale = reward_scale(spec.return_range, cfg.return_span)
         init = setup_continuous(self, spec, seed, cfg)
         n, width, act_width = len(self.agents), self.encoder.width, self.actions.width
         if cfg.centralized:
@@ -129,6 +150,11 @@ class IQL(TorchLearner):
 
     # --- one update ----------------------------------------------------------------
     def update(self, batch: TorchBatch) -> dict[str, torch.Tensor]:
+        if self.reward_scale is None:
+            raise ValueError(
+                "IQL scales rewards by return_span / (max - min episode return) and its LearnerSpec has no return_range: "
+                "build the spec with LearnerSpec.from_dataset(dataset), or pass return_span=0 to leave rewards unscaled"
+            )
         batch = network_inputs(batch, self.config.observations)
         cfg, m = self.config, self.members
         obs, next_obs, actions = self.views(batch)
@@ -137,7 +163,7 @@ class IQL(TorchLearner):
             with torch.no_grad():
                 q_target = twin(self.q_target, x, m).min(dim=0).values  # (m, B)
                 next_v = self.v(next_obs)[..., 0]
-                y = batch.rewards + cfg.gamma * batch.not_done * next_v
+                y = self.reward_scale * batch.rewards + cfg.gamma * batch.not_done * next_v
             v = self.v(obs)[..., 0]  # (m, B)
             value_loss = expectile_loss(q_target - v, cfg.expectile).mean(dim=-1).sum()
             q = twin(self.q, x, m)  # (2, m, B)

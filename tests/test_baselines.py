@@ -5,6 +5,7 @@ observation sizes 8, 9, 8: padding and terminations are exercised).
 """
 
 import copy
+import dataclasses
 import json
 import math
 
@@ -22,7 +23,7 @@ from learners.common.bcq import StackedVAE
 from learners.common.encoding import BoxActions
 from learners.common.offline import cem_search, conservative_gap, cql_samples, expectile_loss, per_agent_mse
 from learners.experiments.sweep import LEARNERS, SweepConfig, run_sweep
-from learners.iql import IQL, advantage_weights
+from learners.iql import IQL, advantage_weights, reward_scale
 from learners.matd3bc import MATD3BC, td3bc_actor_loss
 from learners.omar import OMAR
 from ma_offline_envs import TorchBatch
@@ -165,6 +166,33 @@ def test_iql_expectile_loss_and_advantage_weights_by_hand():
     # exp(3 * A), clipped at 100: exp(-3), 1, exp(3), and 100 for exp(6)
     weights = advantage_weights(torch.tensor([-1.0, 0.0, 1.0, 2.0]), 3.0, 100.0)
     assert torch.allclose(weights, torch.tensor([math.exp(-3), 1.0, math.exp(3), 100.0]))
+
+
+def test_iql_scales_rewards_so_the_datas_returns_span_1000(spec, hopper):
+    returns = hopper.episode_returns
+    assert spec.return_range == (returns.min(), returns.max()) and returns.max() > returns.min()
+    assert reward_scale((-50.0, 450.0), 1000.0) == 2.0 and reward_scale((-50.0, 450.0), 0.0) == 1.0
+    assert reward_scale(None, 1000.0) is None and reward_scale(None, 0.0) == 1.0
+    with pytest.raises(ValueError, match="every episode returns 3.0"):
+        reward_scale((3.0, 3.0), 1000.0)
+    # scale 1000 / 500 = 2 on the data's rewards trains exactly as unscaled training on rewards doubled
+    scaled = learners.make("iql", dataclasses.replace(spec, return_range=(0.0, 500.0)), seed=3, **NETS)
+    unscaled = learners.make("iql", spec, seed=3, return_span=0.0, **NETS)
+    rng = np.random.default_rng(0)
+    batches = [hopper.sample(32, rng).to_torch() for _ in range(3)]
+    for batch in batches:
+        a, b = scaled.update(batch), unscaled.update(dataclasses.replace(batch, rewards=batch.rewards * 2))
+        assert all(torch.equal(a[k], b[k]) for k in a), (a, b)
+    first = learners.make("iql", spec, seed=3, return_span=0.0, **NETS).update(batches[0])
+    assert not torch.equal(
+        first["critic_loss"],
+        learners.make("iql", dataclasses.replace(spec, return_range=(0.0, 500.0)), seed=3, **NETS).update(batches[0])["critic_loss"],
+    )
+    # a spec made without the data (as load_run's) acts, and refuses to train with a message that says why
+    blind = learners.make("iql", dataclasses.replace(spec, return_range=None), seed=3, **NETS)
+    assert all(spec.action_spaces[a].contains(v) for a, v in blind.act(observations(hopper, 0)).items())
+    with pytest.raises(ValueError, match="no return_range"):
+        blind.update(batch)
 
 
 def test_td3bc_actor_loss_is_normalized_q_plus_mse():
