@@ -329,7 +329,7 @@ def register_commands(app: typer.Typer) -> None:
         from learners.experiments import bench as benchmark
 
         spec = benchmark.read_protocol(protocol)
-        store = store if store is not None else protocol.parent / "store"
+        store = store if store is not None else benchmark.default_store(protocol)
         if workers < 1 or (max_runs is not None and max_runs < 1):
             raise ValueError("--workers and --max-runs must be positive")
         if dry_run:
@@ -366,7 +366,7 @@ def register_commands(app: typer.Typer) -> None:
         from learners.experiments import bench as benchmark
 
         spec = benchmark.read_protocol(protocol)
-        store = store if store is not None else protocol.parent / "store"
+        store = store if store is not None else benchmark.default_store(protocol)
         scratch = scratch if scratch is not None else benchmark.default_scratch(spec)
         for line in benchmark.status_lines(spec, store, scratch):
             typer.echo(line)
@@ -381,7 +381,7 @@ def register_commands(app: typer.Typer) -> None:
         from learners.experiments import bench as benchmark
 
         spec = benchmark.read_protocol(protocol)
-        store = store if store is not None else protocol.parent / "store"
+        store = store if store is not None else benchmark.default_store(protocol)
         path = benchmark.write_report(spec, store, out if out is not None else protocol.parent)
         console.print(f"report: {path}")
 

@@ -310,6 +310,11 @@ def _logged_step(folder: Path) -> int:
         return 0
 
 
+def default_store(protocol_file: Path) -> Path:
+    """Where the results store lies unless told otherwise: `store/` beside the protocol file."""
+    return protocol_file.parent / "store"
+
+
 def default_scratch(protocol: Protocol) -> Path:
     """Where `run` keeps the protocol's run folders unless told otherwise."""
     return Path("runs") / "bench" / slug(protocol.name)
