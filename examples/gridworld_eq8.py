@@ -37,7 +37,7 @@ from learners.common.training import TrainConfig
 from learners.experiments.bench import canonical_sha256
 from learners.experiments.gridworld import VARIANTS as COMPARISON_VARIANTS
 from learners.experiments.gridworld import goal_episodes, held
-from learners.experiments.runs import Run, execute_all, slug
+from learners.experiments.runs import Run, RunsFailed, execute_all, slug
 from ma_offline_envs.data.files import write_atomic
 
 RESULTS = Path(__file__).resolve().parent / "results" / "gridworld" / "eq8"
@@ -212,12 +212,18 @@ def main() -> None:
     parser.add_argument("--scratch", type=Path, default=Path("runs") / "gridworld-eq8")
     parser.add_argument("--report", action="store_true", help="only write results.md from the store")
     args = parser.parse_args()
+    failures = []
     if not args.report:
         for part in args.parts:
-            print(f"{part}: stored {run_part(part, args.workers, args.scratch)} runs")
+            try:  # a failed run must not keep the next part from running; rerunning retries just the failed ones
+                print(f"{part}: stored {run_part(part, args.workers, args.scratch)} runs")
+            except RunsFailed as err:
+                failures.append(f"{part}: {err}")
     text = report(read_store())
     write_atomic(RESULTS / "results.md", text + "\n")
     print(text)
+    if failures:
+        raise SystemExit("error: " + "; ".join(failures))
 
 
 if __name__ == "__main__":
