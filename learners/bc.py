@@ -8,9 +8,10 @@ actions, on its own observation (decentralized by construction):
 All agents' networks are one `StackedMLP`, one matmul per layer.
 
 Defaults: CORL's BC (256-256, Adam lr 3e-4; its batch 256 is the training
-loop's setting). Deviations: no observation normalization (a learner here is
-built from the task's spaces, before it sees the data) and no "top-x%" return
-filtering (plain BC over the whole dataset, as OG-MARL's and OMAR's BC rows).
+loop's setting). Deviations: no observation normalization (CORL's BC normalizes
+states; the benchmark's BC floor was registered and run without it) and no
+"top-x%" return filtering (plain BC over the whole dataset, as OG-MARL's and
+OMAR's BC rows).
 """
 
 from __future__ import annotations

@@ -31,7 +31,7 @@ from ma_offline_envs import MultiAgentDataset, TorchBatch
 @dataclass(frozen=True)
 class LearnerSpec:
     """What a learner may know about the task: agents, spaces, default actions, whether actions come with masks,
-    and the range of the data's episode returns (for reward normalizations such as IQL's)."""
+    and what data-dependent normalizations need (IQL's reward scale, TD3+BC's observation moments)."""
 
     agents: list[str]
     observation_spaces: dict[str, spaces.Space]
@@ -40,6 +40,8 @@ class LearnerSpec:
     default_actions: dict[str, np.ndarray]
     action_masks: bool = False  # the data and the environment report which actions are available (SMAX)
     return_range: tuple[float, float] | None = None  # the data's lowest and highest episode return; None: not known
+    observation_moments: dict[str, tuple[np.ndarray, np.ndarray]] | None = None  # per agent: the data's feature-wise mean, std
+    state_moments: tuple[np.ndarray, np.ndarray] | None = None  # the global state's feature-wise mean and std
 
     @classmethod
     def from_dataset(cls, dataset: MultiAgentDataset) -> LearnerSpec:
@@ -51,7 +53,19 @@ class LearnerSpec:
             default_actions=dataset.default_actions,
             action_masks=dataset.action_masks is not None,
             return_range=(float(dataset.episode_returns.min()), float(dataset.episode_returns.max())),
+            observation_moments={a: feature_moments(dataset.observations[a]) for a in dataset.agents},
+            state_moments=feature_moments(dataset.states),
         )
+
+
+def feature_moments(x: np.ndarray, chunk: int = 1 << 16) -> tuple[np.ndarray, np.ndarray]:
+    """Feature-wise mean and (population) standard deviation over the rows of `x`: two passes in float64 chunks,
+    exact where the mean dwarfs the spread, with no temporary the size of a large dataset's array."""
+    rows = max(len(x), 1)
+    parts = [slice(start, start + chunk) for start in range(0, len(x), chunk)]
+    mean = sum((x[part].sum(axis=0, dtype=np.float64) for part in parts), np.zeros(x.shape[1:])) / rows
+    squares = sum((np.square(x[part] - mean).sum(axis=0) for part in parts), np.zeros(x.shape[1:]))
+    return mean, np.sqrt(squares / rows)
 
 
 @runtime_checkable

@@ -15,11 +15,14 @@ Acting: agent i takes pi_i(o_i); decentralized.
 
 Defaults (the "paper" preset): TD3+BC's own, alpha = 2.5, sigma = 0.2, c = 0.5,
 d = 2, 256-256 networks, Adam lr 3e-4, gamma 0.99, tau 0.005 (its batch, 256, is
-the training loop's setting: the toolkit's "cpu" preset). "cpu" is the same.
-Deviations: no state normalization (the learner is built from the task's
-spaces before it sees the data); the Q term uses every agent's current policy
-action at once (the joint policy's deterministic gradient, MADDPG-style) and
-one lambda for the team, the BC term is a sum of per-agent MSEs.
+the training loop's setting: the toolkit's "cpu" preset), and its state
+normalization, one of TD3+BC's two changes to TD3: every agent's o_i (and o'_i,
+and at execution) becomes (o_i - mean) / (std + 1e-3) with the dataset's
+feature-wise moments (`LearnerSpec.observation_moments`; the state's with
+observations="state"; `normalize_observations=False` turns it off). "cpu" is
+the same. Deviations: the Q term uses every agent's current policy action at
+once (the joint policy's deterministic gradient, MADDPG-style) and one lambda
+for the team, the BC term is a sum of per-agent MSEs.
 """
 
 from __future__ import annotations
@@ -37,6 +40,7 @@ from learners.common.config import build_config
 from learners.common.networks import AMX_WIDTH, StackedMLP, adam, soft_update
 from learners.common.offline import (
     CountingLearner,
+    ObservationNormalizer,
     actor_critic_components,
     clamp,
     half_range,
@@ -68,6 +72,7 @@ class MATD3BCConfig:
     policy_freq: int = 2  # actor and target updates every this many critic updates
     bf16: bool | None = None  # None: where the hardware has fast bf16
     observations: str = "own"  # what every agent's networks read: "own" (o_i) or "state" (the global state, the release's)
+    normalize_observations: bool = True  # TD3+BC's (x - mean) / (std + 1e-3) with the data's moments
     device: str = "auto"
 
     def __post_init__(self) -> None:
@@ -98,11 +103,12 @@ class MATD3BC(CountingLearner):
         self.critic_target = copy.deepcopy(self.critic)
         self.actor_optimizer = adam(list(self.actor.parameters()), cfg.actor_lr)
         self.critic_optimizer = adam(list(self.critic.parameters()), cfg.critic_lr)
+        self.normalizer = ObservationNormalizer(spec, cfg.observations).to(self.device) if cfg.normalize_observations else None
         self.updates = 0
         self.held = {k: torch.zeros((), device=self.device) for k in ("actor_loss", "bc_loss")}
 
     def components(self) -> dict[str, Any]:
-        return actor_critic_components(self)
+        return actor_critic_components(self) | ({"normalizer": self.normalizer} if self.normalizer is not None else {})
 
     def pi(self, obs: torch.Tensor, network: StackedMLP | None = None) -> torch.Tensor:
         return squash((network or self.actor)(obs).float(), self.actions)
@@ -113,6 +119,8 @@ class MATD3BC(CountingLearner):
 
     def update(self, batch: TorchBatch) -> dict[str, torch.Tensor]:
         batch = network_inputs(batch, self.config.observations)
+        if self.normalizer is not None:
+            batch = self.normalizer.normalized_batch(batch)
         cfg = self.config
         obs, next_obs = self.encoder.stacked(batch.observations), self.encoder.stacked(batch.next_observations)
         joint_obs, joint_next = self.encoder.joint(batch.observations), self.encoder.joint(batch.next_observations)
@@ -149,6 +157,8 @@ class MATD3BC(CountingLearner):
     def act(self, observations: Mapping[str, np.ndarray], state: np.ndarray | None = None) -> dict[str, np.ndarray]:
         """Agent i: pi_i(o_i), on o_i alone."""
         observations = acting_inputs(observations, state, self.config.observations)
+        if self.normalizer is not None:
+            observations = self.normalizer(observations)
         with autocast(self.device, self.bf16):
             action = self.pi(stacked_observations(self, observations))
         return {agent: a.cpu().numpy() for agent, a in self.actions.split(action[:, 0]).items()}

@@ -23,6 +23,7 @@ from learners.common.bcq import StackedVAE
 from learners.common.encoding import BoxActions
 from learners.common.offline import cem_search, conservative_gap, cql_samples, expectile_loss, per_agent_mse
 from learners.experiments.sweep import LEARNERS, SweepConfig, run_sweep
+from learners.interface import feature_moments
 from learners.iql import IQL, advantage_weights, reward_scale
 from learners.matd3bc import MATD3BC, td3bc_actor_loss
 from learners.omar import OMAR
@@ -193,6 +194,50 @@ def test_iql_scales_rewards_so_the_datas_returns_span_1000(spec, hopper):
     assert all(spec.action_spaces[a].contains(v) for a, v in blind.act(observations(hopper, 0)).items())
     with pytest.raises(ValueError, match="no return_range"):
         blind.update(batch)
+
+
+def test_feature_moments_by_hand_and_on_the_data(spec, hopper):
+    x = np.arange(6, dtype=np.float32).reshape(3, 2)  # columns 0, 2, 4 and 1, 3, 5
+    for chunk in (1, 2, 8):
+        mean, std = feature_moments(x, chunk=chunk)
+        assert np.array_equal(mean, [2.0, 3.0]) and np.allclose(std, math.sqrt(8 / 3))
+    for agent in hopper.agents:
+        mean, std = spec.observation_moments[agent]
+        assert np.allclose(mean, hopper.observations[agent].mean(axis=0)) and np.allclose(std, hopper.observations[agent].std(axis=0))
+    assert np.allclose(spec.state_moments[0], hopper.states.mean(axis=0))
+
+
+def test_matd3bc_normalizes_observations_with_the_datas_moments_and_checkpoints_them(spec, hopper, tmp_path):
+    def normalized(observations):
+        return {
+            a: (torch.as_tensor(o, dtype=torch.float32) - torch.as_tensor(spec.observation_moments[a][0], dtype=torch.float32))
+            / torch.as_tensor(spec.observation_moments[a][1] + 1e-3, dtype=torch.float32)
+            for a, o in observations.items()
+        }
+
+    # TD3+BC's normalization trains exactly as unnormalized training on (o - mean) / (std + 1e-3)
+    mine = learners.make("matd3bc", spec, seed=4, **NETS)
+    plain = learners.make("matd3bc", spec, seed=4, normalize_observations=False, **NETS)
+    rng = np.random.default_rng(1)
+    for _ in range(4):  # crosses a delayed actor step
+        batch = hopper.sample(32, rng).to_torch()
+        by_hand = dataclasses.replace(
+            batch, observations=normalized(batch.observations), next_observations=normalized(batch.next_observations)
+        )
+        a, b = mine.update(batch), plain.update(by_hand)
+        assert all(torch.equal(a[k], b[k]) for k in a), (a, b)
+    row = observations(hopper, 3)
+    assert all(np.array_equal(mine.act(row)[k], v) for k, v in plain.act(normalized(row)).items())
+    # a learner made without the data (load_run's spec) takes the moments from the checkpoint, and refuses to train before
+    blind = learners.make("matd3bc", dataclasses.replace(spec, observation_moments=None), seed=5, **NETS)
+    with pytest.raises(ValueError, match="has none: build the spec"):
+        blind.update(batch)
+    mine.save(tmp_path / "matd3bc.pt")
+    blind.load(tmp_path / "matd3bc.pt")
+    assert all(np.array_equal(blind.act(row)[k], v) for k, v in mine.act(row).items())
+    # reading the global state, the networks normalize it with the state's moments
+    on_state = learners.make("matd3bc", spec, seed=4, observations="state", **NETS)
+    assert torch.allclose(on_state.normalizer.mean0, torch.as_tensor(spec.state_moments[0], dtype=torch.float32))
 
 
 def test_td3bc_actor_loss_is_normalized_q_plus_mse():

@@ -9,6 +9,7 @@ padding) keeps it out of every loss.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Iterable, Mapping
 from typing import Any
@@ -99,8 +100,53 @@ def clip_grad_norm_per_member(modules: Iterable[StackedMLP], max_norm: float) ->
 
 
 def stacked_observations(learner: Any, observations: Mapping[str, Any]) -> torch.Tensor:
-    """(N, 1, W): one unbatched observation per agent, as `act` receives them."""
-    return learner.encoder.stacked({a: np.asarray(observations[a])[None] for a in learner.agents})
+    """(N, 1, W): one unbatched observation per agent (arrays, as `act` receives them, or tensors)."""
+    rows = {a: observations[a] for a in learner.agents}
+    return learner.encoder.stacked({a: x[None] if torch.is_tensor(x) else np.asarray(x)[None] for a, x in rows.items()})
+
+
+class ObservationNormalizer(torch.nn.Module):
+    """TD3+BC's state normalization, (x - mean) / (std + eps) feature-wise, of what each agent's networks read.
+
+    The data's moments (`LearnerSpec.observation_moments`, or `state_moments` where
+    the networks read the global state) are buffers, so a checkpoint carries them and a
+    learner rebuilt without the data (`learners.load_run`) acts as it was trained.
+    `known` stays False until moments arrive, from the spec or a checkpoint.
+    """
+
+    def __init__(self, spec: Any, source: str, eps: float = 1e-3):
+        super().__init__()
+        self.agents = list(spec.agents)
+        if source == "own":
+            moments, shapes = spec.observation_moments, {a: spec.observation_spaces[a].shape for a in self.agents}
+        else:
+            state = spec.state_moments
+            moments, shapes = (
+                None if state is None else dict.fromkeys(self.agents, state),
+                dict.fromkeys(self.agents, spec.state_space.shape),
+            )
+        for i, agent in enumerate(self.agents):
+            mean, std = moments[agent] if moments is not None else (np.zeros(shapes[agent]), np.ones(shapes[agent]) - eps)
+            self.register_buffer(f"mean{i}", torch.as_tensor(np.asarray(mean), dtype=torch.float32))
+            self.register_buffer(f"scale{i}", torch.as_tensor(np.asarray(std) + eps, dtype=torch.float32))
+        self.register_buffer("known", torch.tensor(moments is not None))
+
+    def forward(self, observations: Mapping[str, Any]) -> dict[str, torch.Tensor]:
+        device = self.known.device
+        return {
+            agent: (torch.as_tensor(observations[agent], dtype=torch.float32, device=device) - getattr(self, f"mean{i}"))
+            / getattr(self, f"scale{i}")
+            for i, agent in enumerate(self.agents)
+        }
+
+    def normalized_batch(self, batch: Any) -> Any:
+        """The batch with o_i and o'_i normalized; refuses where the moments are unknown (training on them would be wrong)."""
+        if not bool(self.known):
+            raise ValueError(
+                "this learner normalizes observations with the data's moments and its LearnerSpec has none: build the spec "
+                "with LearnerSpec.from_dataset(dataset), or pass normalize_observations=False"
+            )
+        return dataclasses.replace(batch, observations=self(batch.observations), next_observations=self(batch.next_observations))
 
 
 class CountingLearner(TorchLearner):
