@@ -20,8 +20,8 @@ beta = 3.0, 256-256 networks, Adam lr 3e-4, gamma 0.99, target tau 0.005, the
 advantage weight clipped at 100 (its batch, 256, is the training loop's), and
 its locomotion reward normalization: rewards times 1000 / (max - min episode
 return of the dataset), from `LearnerSpec.return_range` (`return_span` = 1000;
-0 leaves rewards as they are). Without it, advantages carry the raw reward
-scale and exp(beta * A) sits at its clip for most rows. "cpu" is the same.
+0 leaves rewards as they are): beta's meaning depends on the rewards' scale,
+and this is the scale its value was chosen at. "cpu" is the same.
 Deviations: no cosine decay of the actor's learning rate (the learner does not
 know the training budget at construction); observations not normalized; one
 Adam over all networks with one backward pass (the three losses touch disjoint
