@@ -32,10 +32,17 @@ def table(results) -> list[tuple]:
 
 @pytest.fixture(scope="module")
 def ray_instance():
-    """One local Ray instance with 2 CPUs for the module (starting one takes seconds)."""
+    """One local Ray instance with 2 CPUs for the module (starting one takes seconds).
+
+    Its workers at the driver's priority: Ray starts them at nice 15, where any other
+    load on a 2-core machine starves them (beside two busy processes this module took
+    about 600 s instead of about 90 s).
+    """
     import ray
 
-    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False, logging_level="ERROR")
+    with pytest.MonkeyPatch.context() as env:
+        env.setenv("RAY_worker_niceness", "0")
+        ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False, logging_level="ERROR")
     yield
     ray.shutdown()
 
