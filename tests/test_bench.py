@@ -311,7 +311,7 @@ def test_paired_entries_are_each_learner_against_its_controls_and_an_arm_against
 def test_status_tells_the_minutes_left_at_the_last_attempts_pace(tmp_path):
     protocol = bench.read_protocol(write_protocol(tmp_path))
     cell = protocol.cells[0]
-    attempts = bench.run_folder(tmp_path, cell).with_name(f"seed{cell.seed}.attempts.json")
+    attempts = bench.attempts_file(tmp_path, cell)
     attempts.parent.mkdir(parents=True)
     earlier, last = {"from_step": 0, "started": "2026-12-21T00:00:00+00:00"}, {"from_step": 2000, "started": "2026-12-21T10:00:00+00:00"}
     attempts.write_text(json.dumps([earlier, last]))
