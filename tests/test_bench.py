@@ -243,7 +243,7 @@ def test_no_profile_figure_and_no_warning_until_an_entry_has_runs_on_every_task(
     assert (tmp_path / f"curves-{DATASET.replace('/', '-')}.png").exists()  # the run's own curve is drawn
 
 
-def test_run_stores_each_run_skips_finished_cells_and_resumes_a_killed_one(tmp_path):
+def test_run_stores_each_run_skips_finished_cells_and_resumes_a_killed_one(tmp_path, monkeypatch):
     write_tiny_dataset()
     protocol = bench.read_protocol(write_protocol(tmp_path))
     store, scratch = tmp_path / "store", tmp_path / "runs"
@@ -273,11 +273,14 @@ def test_run_stores_each_run_skips_finished_cells_and_resumes_a_killed_one(tmp_p
     assert attempt["from_step"] == 0 and set(attempt["git"]) == {"commit", "dirty"} and cast["git"] == attempt["git"]
     assert attempt["cpu"] and attempt["matmul_gflops_fp32"] > 0  # which host, and how fast it was then
 
-    # the next run skips the stored cells and resumes the killed one from its checkpoint
+    # the next run skips the stored cells and resumes the killed one from its checkpoint, in a fresh process even with
+    # one worker (so that it runs the tree its record names): this process's patched git_state is not the one it sees
     stamps = {key: (store / f"{key}.json").stat().st_mtime_ns for key in records}
+    monkeypatch.setattr(bench, "git_state", lambda: {"commit": "the code this process imported", "dirty": False})
     (again,) = bench.run_benchmark(protocol, store, scratch, max_runs=1, progress=False)
     assert again[0] == arm and again[2] is None
     resumed = bench.read_record(again[1])
+    assert resumed["git"]["commit"] != "the code this process imported"
     assert resumed["timed_from_step"] == 2 and [row["step"] for row in resumed["evaluations"]] == [2, 4]
     assert [a["from_step"] for a in resumed["attempts"]] == [2]  # the kill's attempt ran outside the harness: not logged
     assert {key: (store / f"{key}.json").stat().st_mtime_ns for key in records} == stamps

@@ -428,14 +428,11 @@ def run_benchmark(
     # built by the first run that needs it (under the datasets root's lock) while the other core keeps training.
     for dataset_id in dict.fromkeys(cell.dataset for cell in cells[: max(workers, 1)]):
         ma_offline_envs.load_dataset(dataset_id, progress=progress)
-    if workers <= 1:
-        for cell in cells:
-            yield (cell, *_attempt(protocol, cell, store, scratch))
-        return
     os.environ["OMP_NUM_THREADS"] = "1"  # inherited by the workers
-    # one fresh process per cell (Python 3.11+), so that a cell runs the tree as it is when it starts, which its record names
+    # One fresh process per cell (Python 3.11+), one worker included, so that a cell runs the tree as it is when it
+    # starts, which its record names: a long benchmark process would otherwise run the code it imported at its start.
     fresh = {"max_tasks_per_child": 1} if sys.version_info >= (3, 11) else {}
-    with ProcessPoolExecutor(max_workers=workers, initializer=die_with_parent, **fresh) as pool:
+    with ProcessPoolExecutor(max_workers=max(workers, 1), initializer=die_with_parent, **fresh) as pool:
         futures = {pool.submit(_attempt, protocol, cell, store, scratch): cell for cell in cells}
         for future in as_completed(futures):
             yield (futures[future], *future.result())
