@@ -16,7 +16,9 @@ sha256, every evaluation row) under ``examples/results/gridworld/eq8/store/``;
 the report (``--report``) reads only that store, refuses an edited file, and
 gives successes at 1000 and 2000 updates and "held to the end" with 95%
 bootstrap intervals that resample dataset seeds (all runs on one dataset move
-together), the joint-greedy control beside each CAST-BCQ row.
+together), the joint-greedy control beside each CAST-BCQ row, and then CAST-BCQ
+(joint) paired run by run with every other row (who held the goal where the
+other did not, and the paired difference with its interval).
 
     OMP_NUM_THREADS=1 python examples/gridworld_eq8.py --parts random-100 --workers 2
     python examples/gridworld_eq8.py --report
@@ -135,8 +137,9 @@ def outcomes(record: dict[str, Any], prefix: str = "") -> tuple[bool, bool, bool
     return at[HALF], at[TRAIN.steps], held(curve)
 
 
-def clustered_interval(flags: dict[int, list[bool]], resamples: int = 10_000, seed: int = 0) -> tuple[float, float, float]:
-    """Success fraction and its 95% percentile-bootstrap interval, resampling dataset seeds (clusters) with replacement."""
+def clustered_interval(flags: dict[int, list[float]], resamples: int = 10_000, seed: int = 0) -> tuple[float, float, float]:
+    """Mean over runs (a success fraction for flags, a mean paired difference for -1/0/1) and its 95% percentile-bootstrap
+    interval, resampling dataset seeds (clusters) with replacement."""
     clusters = [np.asarray(v, dtype=float) for _, v in sorted(flags.items())]
     sums, counts = np.array([c.sum() for c in clusters]), np.array([len(c) for c in clusters])
     rng = np.random.default_rng(seed)
@@ -151,6 +154,51 @@ def cell(flags: dict[int, list[bool]], index: int) -> str:
     total = sum(len(v) for v in per_seed.values())
     fraction, low, high = clustered_interval(per_seed)
     return f"{round(fraction * total)}/{total} ({fraction:.2f} [{low:.2f}, {high:.2f}])"
+
+
+def rows_of(variant: str) -> list[tuple[str, str]]:
+    """(label, column prefix) of a variant's rows: its policy, and for CAST-BCQ its two controls."""
+    rows = [(variant, "")]
+    if VARIANTS[variant][0] == "cast-bcq":
+        rows += [(f"{variant}, joint-greedy", "joint_greedy_"), (f"{variant}, vae-mode", "vae_mode_")]
+    return rows
+
+
+def paired_lines(runs: list[dict[str, Any]], ours: str, part: Part) -> list[str]:
+    """CAST-BCQ (joint) against every other row on the same runs (dataset seed, training seed): how often each held the
+    goal where the other did not, and the paired difference in the rates, its interval resampling dataset seeds."""
+    keyed = {(r["variant"], r["dataset_seed"], r["seed"]): r for r in runs}
+    others = [row for row in rows_of(ours) if row[1] != "vae_mode_"][1:]
+    others += [row for variant in part.variants if variant != ours for row in rows_of(variant)[:1]]
+    lines = [
+        f"Paired with {ours} on the same runs (dataset seed, training seed): held to the end by both, by {ours} only, by the",
+        f"other only; the difference in the rates ({ours} minus the other; > 0 favours {ours}), at {TRAIN.steps} updates and held.",
+        "",
+        f"| {ours} against | paired runs | both held | only {ours} | only the other | difference at {TRAIN.steps} | difference held |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for label, prefix in others:
+        variant = label.split(", ")[0]
+        pairs: dict[int, list[tuple[tuple[bool, bool, bool], tuple[bool, bool, bool]]]] = {}
+        for (name, dataset_seed, seed), record in keyed.items():
+            other = keyed.get((variant, dataset_seed, seed))
+            if name != ours or other is None:
+                continue
+            mine, theirs = outcomes(record), outcomes(other, prefix)
+            if mine is not None and theirs is not None:
+                pairs.setdefault(dataset_seed, []).append((mine, theirs))
+        if not pairs:
+            continue
+        flat = [pair for runs_of_seed in pairs.values() for pair in runs_of_seed]
+        both = sum(a[2] and b[2] for a, b in flat)
+        only_ours = sum(a[2] and not b[2] for a, b in flat)
+        only_theirs = sum(b[2] and not a[2] for a, b in flat)
+        differences = []
+        for index in (1, 2):
+            mean, low, high = clustered_interval({k: [float(a[index]) - float(b[index]) for a, b in v] for k, v in pairs.items()})
+            differences.append(f"{mean:+.2f} [{low:+.2f}, {high:+.2f}]")
+        lines.append(f"| {label} | {len(flat)} | {both} | {only_ours} | {only_theirs} | {differences[0]} | {differences[1]} |")
+    return lines + [""]
 
 
 def report(records: list[dict[str, Any]]) -> str:
@@ -188,10 +236,7 @@ def report(records: list[dict[str, Any]]) -> str:
                 lines.append(f"| {variant} | 0 | - | - | - |")
                 continue
             planned_runs = len(planned_seeds) * part.training_seeds
-            rows = [(variant, "")]
-            if VARIANTS[variant][0] == "cast-bcq":
-                rows += [(f"{variant}, joint-greedy", "joint_greedy_"), (f"{variant}, vae-mode", "vae_mode_")]
-            for label, prefix in rows:
+            for label, prefix in rows_of(variant):
                 flags: dict[int, list[tuple[bool, bool, bool]]] = {}
                 for r in runs:
                     result = outcomes(r, prefix)
@@ -202,6 +247,7 @@ def report(records: list[dict[str, Any]]) -> str:
                 done = f"{len(runs)}" + (f" of {planned_runs}" if len(runs) < planned_runs else "")
                 lines.append(f"| {label} | {done} | {cell(flags, 0)} | {cell(flags, 1)} | {cell(flags, 2)} |")
         lines.append("")
+        lines += paired_lines(mine, part.variants[0], part)
     return "\n".join(lines)
 
 

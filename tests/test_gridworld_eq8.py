@@ -83,3 +83,26 @@ def test_a_failed_run_does_not_keep_the_next_part_from_running(eq8, tmp_path, mo
         eq8.main()
     assert attempted == ["random-100", "random-1000"]
     assert (tmp_path / "results.md").is_file()  # the report of what is stored is written all the same
+
+
+def test_paired_rows_count_who_held_and_resample_the_differences_by_dataset(eq8):
+    def run(variant, dataset_seed, seed, successes, controls=None):
+        return {**record(successes, controls), "variant": variant, "dataset_seed": dataset_seed, "seed": seed}
+
+    runs = [
+        run("CAST-BCQ (joint)", 2, 0, "....xxxx", controls="xxxxxxxx"),
+        run("CAST-BCQ (joint)", 3, 0, "........", controls="........"),
+        run("CAST-BCQ (joint)", 3, 1, "..xxxxxx", controls="xxxxxxxx"),
+        run("BCQ (centralized)", 2, 0, "........"),
+        run("BCQ (centralized)", 3, 0, "xxxxxxxx"),
+        run("BCQ (centralized)", 3, 1, "xxxxxxxx"),
+        run("I-BCQ", 4, 0, "xxxxxxxx"),  # no CAST-BCQ run on this dataset: nothing to pair with
+    ]
+    lines = eq8.paired_lines(runs, "CAST-BCQ (joint)", eq8.PARTS["random-100"])
+    # differences by dataset: {2: [+1], 3: [-1, 0]}, pooled mean 0; resamples of the two datasets give 1, 0 or -1/2
+    assert lines[-3:] == [
+        "| CAST-BCQ (joint), joint-greedy | 3 | 2 | 0 | 0 | +0.00 [+0.00, +0.00] | +0.00 [+0.00, +0.00] |",
+        "| BCQ (centralized) | 3 | 1 | 1 | 1 | +0.00 [-0.50, +1.00] | +0.00 [-0.50, +1.00] |",
+        "",
+    ]
+    assert not any(line.startswith(("| CAST-BCQ (policy)", "| I-BCQ")) for line in lines)
