@@ -168,8 +168,9 @@ def paired_lines(runs: list[dict[str, Any]], ours: str, part: Part) -> list[str]
     """CAST-BCQ (joint) against every other row on the same runs (dataset seed, training seed): how often each held the
     goal where the other did not, and the paired difference in the rates, its interval resampling dataset seeds."""
     keyed = {(r["variant"], r["dataset_seed"], r["seed"]): r for r in runs}
-    others = [row for row in rows_of(ours) if row[1] != "vae_mode_"][1:]
-    others += [row for variant in part.variants if variant != ours for row in rows_of(variant)[:1]]
+    mine = {(r["dataset_seed"], r["seed"]): outcomes(r) for r in runs if r["variant"] == ours}
+    others = [(ours, label, prefix) for label, prefix in rows_of(ours)[1:] if prefix != "vae_mode_"]
+    others += [(variant, *rows_of(variant)[0]) for variant in part.variants if variant != ours]
     lines = [
         f"Paired with {ours} on the same runs (dataset seed, training seed): held to the end by both, by {ours} only, by the",
         f"other only; the difference in the rates ({ours} minus the other; > 0 favours {ours}), at {TRAIN.steps} updates and held.",
@@ -177,16 +178,13 @@ def paired_lines(runs: list[dict[str, Any]], ours: str, part: Part) -> list[str]
         f"| {ours} against | paired runs | both held | only {ours} | only the other | difference at {TRAIN.steps} | difference held |",
         "|---|---|---|---|---|---|---|",
     ]
-    for label, prefix in others:
-        variant = label.split(", ")[0]
+    for variant, label, prefix in others:
         pairs: dict[int, list[tuple[tuple[bool, bool, bool], tuple[bool, bool, bool]]]] = {}
-        for (name, dataset_seed, seed), record in keyed.items():
+        for (dataset_seed, seed), ours_outcome in mine.items():
             other = keyed.get((variant, dataset_seed, seed))
-            if name != ours or other is None:
-                continue
-            mine, theirs = outcomes(record), outcomes(other, prefix)
-            if mine is not None and theirs is not None:
-                pairs.setdefault(dataset_seed, []).append((mine, theirs))
+            theirs = None if other is None else outcomes(other, prefix)
+            if ours_outcome is not None and theirs is not None:
+                pairs.setdefault(dataset_seed, []).append((ours_outcome, theirs))
         if not pairs:
             continue
         flat = [pair for runs_of_seed in pairs.values() for pair in runs_of_seed]
