@@ -321,7 +321,17 @@ def register_commands(app: typer.Typer) -> None:
         ] = None,
         workers: Annotated[int, typer.Option(help="Runs at a time, one single-thread process each.")] = 1,
         max_runs: Annotated[Optional[int], typer.Option(help="Stop after this many runs.")] = None,  # noqa: UP045
-        dry_run: Annotated[bool, typer.Option(help="Only print the cells to run next and their projected core-hours.")] = False,
+        dry_run: Annotated[
+            bool,
+            typer.Option(help="Only print the cells to run next, their projected core-hours and (with --deadline) when each would start."),
+        ] = False,
+        deadline: Annotated[
+            Optional[str],  # noqa: UP045
+            typer.Option(
+                help="HH:MM (local) or an ISO date and time: start only the cells whose projected wall time ends by then; "
+                "a cell that would not is passed over for a later, shorter one and left for the next run."
+            ),
+        ] = None,
     ) -> None:
         """Run the protocol's next cells (skipping those in the store), in its order; each finished run becomes a store file."""
         from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
@@ -332,29 +342,44 @@ def register_commands(app: typer.Typer) -> None:
         store = store if store is not None else benchmark.default_store(protocol)
         if workers < 1 or (max_runs is not None and max_runs < 1):
             raise ValueError("--workers and --max-runs must be positive")
+        by = benchmark.parse_deadline(deadline) if deadline is not None else None
+        scratch = scratch if scratch is not None else benchmark.default_scratch(spec)
         if dry_run:
             for line in benchmark.dry_run_lines(spec, store, max_runs):
                 typer.echo(line)
+            for line in benchmark.deadline_lines(spec, store, scratch, workers, by) if by is not None else []:
+                typer.echo(line)
             return
-        scratch = scratch if scratch is not None else benchmark.default_scratch(spec)
         total = len(benchmark.pending_cells(spec, store)[:max_runs])
-        failed = []
+        failed, deferred, stored = [], [], 0
         columns = (TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn())
         with Progress(*columns, console=Console(stderr=True)) as bar:
             # said once even where no bar is drawn (a log file): what runs, and where a running cell's progress.csv grows
-            bar.console.print(f"{total} runs to go, {workers} at a time, in the protocol's order; run folders in {scratch}")
+            until = f", none to end after {deadline}" if deadline is not None else ""
+            bar.console.print(f"{total} runs to go, {workers} at a time, in the protocol's order{until}; run folders in {scratch}")
             task = bar.add_task(f"bench {spec.name}", total=total)
-            for cell, path, error in benchmark.run_benchmark(spec, store, scratch, workers, max_runs):
-                if error is None:
-                    bar.console.print(f"[green]stored[/] {escape(cell.describe())}: {path}")
+            for outcome in benchmark.run_benchmark(spec, store, scratch, workers, max_runs, deadline=by):
+                cell = escape(outcome.cell.describe())
+                if outcome.deferred is not None:
+                    deferred.append(outcome)
+                    bar.update(task, total=total - len(deferred))
+                    continue
+                if outcome.error is None:
+                    stored += 1
+                    bar.console.print(f"[green]stored[/] {cell}: {outcome.path}")
                 else:
-                    failed.append(f"{cell.describe()}: {error}")
-                    bar.console.print(f"[red]failed[/] {escape(cell.describe())}: {escape(error)} (traceback: its run folder's error.log)")
+                    failed.append(f"{outcome.cell.describe()}: {outcome.error}")
+                    bar.console.print(f"[red]failed[/] {cell}: {escape(outcome.error)} (traceback: its run folder's error.log)")
                 bar.advance(task)
+        if deferred:
+            first = deferred[0]
+            console.print(f"{len(deferred)} cells left for the next run; the first, {escape(first.cell.describe())}: {first.deferred}")
         if failed:
-            console.print(f"[bold red]error:[/] {len(failed)} of {total} runs failed: {escape('; '.join(failed))}", soft_wrap=True)
+            console.print(
+                f"[bold red]error:[/] {len(failed)} of {stored + len(failed)} runs failed: {escape('; '.join(failed))}", soft_wrap=True
+            )
             raise typer.Exit(1)
-        console.print(f"{total} runs stored in {store}; `ma-offline bench report {protocol}` makes the report")
+        console.print(f"{stored} runs stored in {store}; `ma-offline bench report {protocol}` makes the report")
 
     @bench.command("status")
     def bench_status(

@@ -2,6 +2,7 @@
 
 import json
 import re
+import time
 import warnings
 from datetime import datetime
 from pathlib import Path
@@ -262,7 +263,7 @@ def test_run_stores_each_run_skips_finished_cells_and_resumes_a_killed_one(tmp_p
     assert status[-4:-1] == ["next to start:", f"  CAST-BCQ on {DATASET} seed 0 (decisive)", f"  BC on {DATASET} seed 0 (decisive)"]
 
     done = list(bench.run_benchmark(protocol, store, scratch, workers=2, max_runs=2, progress=False))
-    assert sorted((cell.name, cell.seed, error) for cell, _, error in done) == [("BC", 0, None), ("CAST-BCQ", 0, None)]
+    assert sorted((o.cell.name, o.cell.seed, o.error, o.deferred) for o in done) == [("BC", 0, None, None), ("CAST-BCQ", 0, None, None)]
     records, _ = bench.read_store(protocol, store)
     cast = records[protocol.cells[0].key]
     assert cast["learner_config"]["partners"] == "joint" and cast["learner_config"]["critic_hidden"] == [256, 256]
@@ -278,13 +279,57 @@ def test_run_stores_each_run_skips_finished_cells_and_resumes_a_killed_one(tmp_p
     stamps = {key: (store / f"{key}.json").stat().st_mtime_ns for key in records}
     monkeypatch.setattr(bench, "git_state", lambda: {"commit": "the code this process imported", "dirty": False})
     (again,) = bench.run_benchmark(protocol, store, scratch, max_runs=1, progress=False)
-    assert again[0] == arm and again[2] is None
-    resumed = bench.read_record(again[1])
+    assert again.cell == arm and again.error is None
+    resumed = bench.read_record(again.path)
     assert resumed["git"]["commit"] != "the code this process imported"
     assert resumed["timed_from_step"] == 2 and [row["step"] for row in resumed["evaluations"]] == [2, 4]
     assert [a["from_step"] for a in resumed["attempts"]] == [2]  # the kill's attempt ran outside the harness: not logged
     assert {key: (store / f"{key}.json").stat().st_mtime_ns for key in records} == stamps
     assert [c.key for c in bench.pending_cells(protocol, store)] == [protocol.cells[3].key, protocol.cells[4].key]
+
+
+def test_a_deadline_passes_over_the_cells_that_would_not_finish_by_it_and_defers_them(tmp_path):
+    write_tiny_dataset()
+    spec = json.loads(json.dumps(TINY))
+    # the protocol's rates: a CAST-BCQ run takes 1e6 CPU seconds, a BC run 60; once a BC run is stored its host factor
+    # (its measured seconds over 60, a few hundredths here) scales the rates: CAST-BCQ still cannot fit
+    spec["projection"] = {"updates_per_cpu_second": {"cast-bcq": {"hopper-3x1": 4 / 1e6}, "bc": {"hopper-3x1": 4 / 60}}}
+    protocol = bench.read_protocol(write_protocol(tmp_path, spec))
+    store, scratch = tmp_path / "store", tmp_path / "runs"
+    cast = protocol.cells[0]
+    assert bench.wall_seconds_left(protocol, cast, {}, scratch) == pytest.approx(1e6)
+    folder = bench.run_folder(scratch, protocol.cells[3])  # CAST-BCQ seed 1 logged step 2 of 4 before a kill
+    folder.mkdir(parents=True)
+    (folder / "progress.csv").write_text("step,return_mean\n2,1.0\n")
+    assert bench.wall_seconds_left(protocol, protocol.cells[3], {}, scratch) == pytest.approx(5e5)
+
+    # the dry run's plan: two workers take the first cells that fit, in the protocol's order, as each frees
+    plan = bench.deadline_plan(protocol, store, scratch, workers=2, deadline=1000.0 + 150, now=1000.0)
+    assert [(c.name, c.seed, start, end) for c, start, end in plan] == [("BC", 0, 0, 60), ("BC again", 0, 0, 60), ("BC", 1, 60, 120)]
+
+    outcomes = list(bench.run_benchmark(protocol, store, scratch, workers=1, progress=False, deadline=time.time() + 600))
+    ran = [(o.cell.name, o.cell.seed, o.error) for o in outcomes if o.deferred is None]
+    assert ran == [("BC", 0, None), ("BC again", 0, None), ("BC", 1, None)]  # the protocol's order, CAST-BCQ passed over
+    deferred = [o for o in outcomes if o.deferred is not None]
+    assert [(o.cell.name, o.cell.seed, o.path) for o in deferred] == [("CAST-BCQ", 0, None), ("CAST-BCQ", 1, None)]
+    assert all(re.fullmatch(r"projected \d+ min, would not finish by \d\d:\d\d", o.deferred) for o in deferred)
+    assert [c.key for c in bench.pending_cells(protocol, store)] == [cast.key, protocol.cells[3].key]  # the next run's first
+
+    # nothing left fits: nothing starts, both cells are deferred again
+    again = list(bench.run_benchmark(protocol, store, scratch, progress=False, deadline=time.time() + 600))
+    assert [(o.cell.key, o.path, o.error) for o in again] == [(cast.key, None, None), (protocol.cells[3].key, None, None)]
+
+
+def test_deadline_parses_a_local_time_today_or_an_iso_time_and_refuses_a_past_one():
+    now = datetime(2026, 12, 22, 14, 0)
+    assert bench.parse_deadline("16:30", now) == datetime(2026, 12, 22, 16, 30).timestamp()
+    assert bench.parse_deadline("2026-12-23T09:15", now) == datetime(2026, 12, 23, 9, 15).timestamp()
+    with pytest.raises(ValueError, match="is past"):
+        bench.parse_deadline("13:59", now)
+    with pytest.raises(ValueError, match="give HH:MM or an ISO date and time"):
+        bench.parse_deadline("soon", now)
+    with pytest.raises(ValueError, match="give HH:MM or an ISO date and time"):
+        bench.parse_deadline("25:00", now)
 
 
 def test_the_committed_benchmark_store_verifies_against_its_protocol_in_force():

@@ -34,11 +34,11 @@ import sys
 import time
 import traceback
 from collections.abc import Iterator
-from concurrent.futures import ProcessPoolExecutor, as_completed
+from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 from dataclasses import asdict, dataclass, field
 from datetime import datetime, timezone
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, NamedTuple
 
 import numpy as np
 
@@ -415,27 +415,92 @@ def pending_cells(protocol: Protocol, store: Path) -> list[Cell]:
     return [cell for cell in protocol.cells if cell.key not in records]
 
 
+class Outcome(NamedTuple):
+    """What `run_benchmark` yields for a cell: its store file, or why it failed, or why it was not started."""
+
+    cell: Cell
+    path: Path | None = None  # the store file of a finished run
+    error: str | None = None  # a failed run's error line (its traceback: the run folder's error.log)
+    deferred: str | None = None  # why the cell was not started: it would not have finished before the deadline
+
+
 def run_benchmark(
-    protocol: Protocol, store: Path, scratch: Path, workers: int = 1, max_runs: int | None = None, progress: bool = True
-) -> Iterator[tuple[Cell, Path | None, str | None]]:
-    """Run the next pending cells, `workers` single-thread processes at a time; yields (cell, store file or None, error or None)."""
+    protocol: Protocol,
+    store: Path,
+    scratch: Path,
+    workers: int = 1,
+    max_runs: int | None = None,
+    progress: bool = True,
+    deadline: float | None = None,
+) -> Iterator[Outcome]:
+    """Run the next pending cells, `workers` single-thread processes at a time, in the protocol's order.
+
+    With a `deadline` (a `time.time()` value) a cell starts only if its projected wall time (`wall_seconds_left`)
+    ends before it: a machine that does not outlive the session loses a run still going, so a cell that would not
+    finish is passed over for a later, shorter one, and yielded as deferred at the end; the next `run` starts with it.
+    """
     import ma_offline_envs
 
-    cells = pending_cells(protocol, store)[:max_runs]
-    for cell in cells:
+    queue = pending_cells(protocol, store)
+    for cell in queue:
         protocol.train_config(cell.seed)  # a protocol this tree cannot train fails before any run starts
+
+    def fits(cell: Cell) -> bool:
+        if deadline is None:
+            return True
+        left = wall_seconds_left(protocol, cell, read_store(protocol, store)[0], scratch)
+        return left is not None and time.time() + left <= deadline
+
     # Build the first runs' datasets here, once, so that two workers never build the same one; a later dataset is
     # built by the first run that needs it (under the datasets root's lock) while the other core keeps training.
-    for dataset_id in dict.fromkeys(cell.dataset for cell in cells[: max(workers, 1)]):
+    first = [cell for cell in queue if fits(cell)][:max_runs][: max(workers, 1)]
+    for dataset_id in dict.fromkeys(cell.dataset for cell in first):
         ma_offline_envs.load_dataset(dataset_id, progress=progress)
     os.environ["OMP_NUM_THREADS"] = "1"  # inherited by the workers
     # One fresh process per cell (Python 3.11+), one worker included, so that a cell runs the tree as it is when it
     # starts, which its record names: a long benchmark process would otherwise run the code it imported at its start.
     fresh = {"max_tasks_per_child": 1} if sys.version_info >= (3, 11) else {}
+    running: dict[Future, Cell] = {}
+    started = 0
     with ProcessPoolExecutor(max_workers=max(workers, 1), initializer=die_with_parent, **fresh) as pool:
-        futures = {pool.submit(_attempt, protocol, cell, store, scratch): cell for cell in cells}
-        for future in as_completed(futures):
-            yield (futures[future], *future.result())
+        while True:
+            while len(running) < max(workers, 1) and (max_runs is None or started < max_runs):
+                cell = next((c for c in queue if fits(c)), None)
+                if cell is None:
+                    break
+                queue.remove(cell)
+                running[pool.submit(_attempt, protocol, cell, store, scratch)] = cell
+                started += 1
+            if not running:
+                break
+            finished, _ = wait(running, return_when=FIRST_COMPLETED)
+            for future in finished:
+                yield Outcome(running.pop(future), *future.result())
+    if deadline is not None and (max_runs is None or started < max_runs):
+        by = datetime.fromtimestamp(deadline).strftime("%H:%M")
+        for cell in queue:
+            left = wall_seconds_left(protocol, cell, read_store(protocol, store)[0], scratch)
+            why = "no projection" if left is None else f"projected {left / 60:.0f} min"
+            yield Outcome(cell, deferred=f"{why}, would not finish by {by}")
+
+
+def parse_deadline(text: str, now: datetime | None = None) -> float:
+    """A `--deadline` as a `time.time()` value: "HH:MM" today (local time) or an ISO date and time; a past one is an
+    error."""
+    now = now or datetime.now()
+    try:
+        if re.fullmatch(r"\d{1,2}:\d{2}", text):
+            hours, minutes = map(int, text.split(":"))
+            when = now.replace(hour=hours, minute=minutes, second=0, microsecond=0)
+        else:
+            when = datetime.fromisoformat(text)
+    except ValueError as err:
+        raise ValueError(f"--deadline {text!r}: give HH:MM or an ISO date and time ({err})") from None
+    if when.tzinfo is None and now.tzinfo is not None:
+        when = when.replace(tzinfo=now.tzinfo)
+    if when <= now:
+        raise ValueError(f"--deadline {text!r} is past (now {now.isoformat(timespec='minutes')})")
+    return when.timestamp()
 
 
 # --- projection ---------------------------------------------------------------------------------------------------
@@ -498,6 +563,23 @@ def projected_seconds(protocol: Protocol, cell: Cell, records: dict[str, dict[st
     return seconds * factor, f"protocol rate x {factor:.2f} (stored runs)"
 
 
+def wall_factor(records: dict[str, dict[str, Any]]) -> float:
+    """Wall seconds per CPU second of the stored runs (their median, at least 1): what else shared the cores."""
+    ratios = [r["wall_seconds"] / r["cpu_seconds"] for r in records.values() if r.get("cpu_seconds", 0) > 0]
+    return max(1.0, float(np.median(ratios))) if ratios else 1.0
+
+
+def wall_seconds_left(protocol: Protocol, cell: Cell, records: dict[str, dict[str, Any]], scratch: Path) -> float | None:
+    """The wall seconds a cell still needs: its projected CPU seconds for the steps its run folder has not logged,
+    times the stored runs' `wall_factor`; None without a projection. A dataset still to build is not counted."""
+    seconds, _ = projected_seconds(protocol, cell, records)
+    if seconds is None:
+        return None
+    steps = protocol.spec["train"]["steps"]
+    done = min(_logged_step(run_folder(scratch, cell)), steps)
+    return seconds * (steps - done) / steps * wall_factor(records)
+
+
 def dry_run_lines(protocol: Protocol, store: Path, max_runs: int | None = None) -> list[str]:
     """The cells `run` would train next, in order, with projected core-hours, and the totals by role."""
     records, _ = read_store(protocol, store)
@@ -521,6 +603,38 @@ def dry_run_lines(protocol: Protocol, store: Path, max_runs: int | None = None) 
     summary = ", ".join(f"{role} {hours:.1f}" for role, hours in totals.items())
     without = f"; cells without a rate: {unknown}" if unknown else ""
     lines.append(f"projected core-hours: {sum(totals.values()):.1f} ({summary or 'none'}){without}")
+    return lines
+
+
+def deadline_plan(
+    protocol: Protocol, store: Path, scratch: Path, workers: int, deadline: float, now: float
+) -> list[tuple[Cell, float, float]]:
+    """The cells `run --deadline` would start, as (cell, start, end) in seconds from `now`: each free worker takes the
+    first pending cell, in the protocol's order, whose `wall_seconds_left` ends by the deadline."""
+    records, _ = read_store(protocol, store)
+    queue = [(cell, wall_seconds_left(protocol, cell, records, scratch)) for cell in pending_cells(protocol, store)]
+    free = [0.0] * max(workers, 1)  # when each worker is next free
+    plan = []
+    while free and queue:
+        start = min(free)
+        pick = next((i for i, (_, left) in enumerate(queue) if left is not None and now + start + left <= deadline), None)
+        free.remove(start)
+        if pick is not None:
+            cell, left = queue.pop(pick)
+            plan.append((cell, start, start + left))
+            free.append(start + left)
+    return plan
+
+
+def deadline_lines(protocol: Protocol, store: Path, scratch: Path, workers: int, deadline: float) -> list[str]:
+    """`--dry-run --deadline`: the cells that would start before the deadline, when, and when each would end."""
+    now = time.time()
+    plan = deadline_plan(protocol, store, scratch, workers, deadline, now)
+    left = len(pending_cells(protocol, store)) - len(plan)
+    by = datetime.fromtimestamp(deadline).strftime("%H:%M")
+    lines = [f"by {by} with {workers} worker{'s' * (workers > 1)}: {len(plan)} cells start, {left} wait for a later run"]
+    for cell, start, end in plan:
+        lines.append(f"  start +{start / 60:>4.0f} min, end +{end / 60:>4.0f} min  {cell.describe()}")
     return lines
 
 
