@@ -445,17 +445,23 @@ def run_benchmark(
     for cell in queue:
         protocol.train_config(cell.seed)  # a protocol this tree cannot train fails before any run starts
 
-    def fits(cell: Cell) -> bool:
+    def next_cell() -> Cell | None:
+        """The first queued cell that would finish by the deadline, projected from the store as it is now."""
         if deadline is None:
-            return True
-        left = wall_seconds_left(protocol, cell, read_store(protocol, store)[0], scratch)
-        return left is not None and time.time() + left <= deadline
+            return queue[0] if queue else None
+        records = read_store(protocol, store)[0]
+        for cell in queue:
+            left = wall_seconds_left(protocol, cell, records, scratch)
+            if left is not None and time.time() + left <= deadline:
+                return cell
+        return None
 
-    # Build the first runs' datasets here, once, so that two workers never build the same one; a later dataset is
-    # built by the first run that needs it (under the datasets root's lock) while the other core keeps training.
-    first = [cell for cell in queue if fits(cell)][:max_runs][: max(workers, 1)]
-    for dataset_id in dict.fromkeys(cell.dataset for cell in first):
-        ma_offline_envs.load_dataset(dataset_id, progress=progress)
+    # Build the first run's dataset here, with a progress bar, before any worker starts; a later dataset is built by
+    # the first run that needs it (under the datasets root's lock, which another run of it waits on) while the other
+    # core keeps training.
+    first = next_cell()
+    if first is not None:
+        ma_offline_envs.load_dataset(first.dataset, progress=progress)
     os.environ["OMP_NUM_THREADS"] = "1"  # inherited by the workers
     # One fresh process per cell (Python 3.11+), one worker included, so that a cell runs the tree as it is when it
     # starts, which its record names: a long benchmark process would otherwise run the code it imported at its start.
@@ -465,7 +471,7 @@ def run_benchmark(
     with ProcessPoolExecutor(max_workers=max(workers, 1), initializer=die_with_parent, **fresh) as pool:
         while True:
             while len(running) < max(workers, 1) and (max_runs is None or started < max_runs):
-                cell = next((c for c in queue if fits(c)), None)
+                cell = next_cell()
                 if cell is None:
                     break
                 queue.remove(cell)
@@ -478,8 +484,9 @@ def run_benchmark(
                 yield Outcome(running.pop(future), *future.result())
     if deadline is not None and (max_runs is None or started < max_runs):
         by = datetime.fromtimestamp(deadline).strftime("%H:%M")
+        records = read_store(protocol, store)[0]
         for cell in queue:
-            left = wall_seconds_left(protocol, cell, read_store(protocol, store)[0], scratch)
+            left = wall_seconds_left(protocol, cell, records, scratch)
             why = "no projection" if left is None else f"projected {left / 60:.0f} min"
             yield Outcome(cell, deferred=f"{why}, would not finish by {by}")
 
