@@ -4,7 +4,7 @@ import json
 import re
 import time
 import warnings
-from datetime import datetime
+from datetime import datetime, timedelta
 from pathlib import Path
 
 import numpy as np
@@ -315,9 +315,15 @@ def test_a_deadline_passes_over_the_cells_that_would_not_finish_by_it_and_defers
     assert all(re.fullmatch(r"projected \d+ min, would not finish by \d\d:\d\d", o.deferred) for o in deferred)
     assert [c.key for c in bench.pending_cells(protocol, store)] == [cast.key, protocol.cells[3].key]  # the next run's first
 
-    # nothing left fits: nothing starts, both cells are deferred again
-    again = list(bench.run_benchmark(protocol, store, scratch, progress=False, deadline=time.time() + 600))
-    assert [(o.cell.key, o.path, o.error) for o in again] == [(cast.key, None, None), (protocol.cells[3].key, None, None)]
+    # nothing left fits: nothing starts, both cells are deferred again, and the command says which is first in line
+    when = datetime.now() + timedelta(minutes=10)
+    args = ["bench", "run", str(protocol.path), "--store", str(store), "--scratch", str(scratch), "--deadline", when.isoformat()]
+    result = CliRunner().invoke(app, args)
+    assert result.exit_code == 0, result.output
+    out = " ".join(result.output.split())
+    assert f"2 cells left for the next run; the first, CAST-BCQ on {DATASET} seed 0: projected" in out
+    assert f"would not finish by {when:%H:%M}" in out and "0 runs stored" in out
+    assert [c.key for c in bench.pending_cells(protocol, store)] == [cast.key, protocol.cells[3].key]
 
 
 def test_deadline_parses_a_local_time_today_or_an_iso_time_and_refuses_a_past_one():
