@@ -347,8 +347,9 @@ def register_commands(app: typer.Typer) -> None:
         if dry_run:
             for line in benchmark.dry_run_lines(spec, store, max_runs):
                 typer.echo(line)
-            for line in benchmark.deadline_lines(spec, store, scratch, workers, by) if by is not None else []:
-                typer.echo(line)
+            if by is not None:
+                for line in benchmark.deadline_lines(spec, store, scratch, workers, by):
+                    typer.echo(line)
             return
         total = len(benchmark.pending_cells(spec, store)[:max_runs])
         failed, deferred, stored = [], [], 0

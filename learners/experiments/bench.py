@@ -450,11 +450,8 @@ def run_benchmark(
         if deadline is None:
             return queue[0] if queue else None
         records = read_store(protocol, store)[0]
-        for cell in queue:
-            left = wall_seconds_left(protocol, cell, records, scratch)
-            if left is not None and time.time() + left <= deadline:
-                return cell
-        return None
+        now = time.time()
+        return next((cell for cell in queue if ends_by(wall_seconds_left(protocol, cell, records, scratch), now, deadline)), None)
 
     # Build the first run's dataset here, with a progress bar, before any worker starts; a later dataset is built by
     # the first run that needs it (under the datasets root's lock, which another run of it waits on) while the other
@@ -570,6 +567,11 @@ def projected_seconds(protocol: Protocol, cell: Cell, records: dict[str, dict[st
     return seconds * factor, f"protocol rate x {factor:.2f} (stored runs)"
 
 
+def ends_by(left: float | None, start: float, deadline: float) -> bool:
+    """Whether a cell needing `left` wall seconds (None: no projection) and starting at `start` ends by `deadline`."""
+    return left is not None and start + left <= deadline
+
+
 def wall_factor(records: dict[str, dict[str, Any]]) -> float:
     """Wall seconds per CPU second of the stored runs (their median, at least 1): what else shared the cores."""
     ratios = [r["wall_seconds"] / r["cpu_seconds"] for r in records.values() if r.get("cpu_seconds", 0) > 0]
@@ -619,12 +621,13 @@ def deadline_plan(
     """The cells `run --deadline` would start, as (cell, start, end) in seconds from `now`: each free worker takes the
     first pending cell, in the protocol's order, whose `wall_seconds_left` ends by the deadline."""
     records, _ = read_store(protocol, store)
-    queue = [(cell, wall_seconds_left(protocol, cell, records, scratch)) for cell in pending_cells(protocol, store)]
+    pending = [cell for cell in protocol.cells if cell.key not in records]
+    queue = [(cell, wall_seconds_left(protocol, cell, records, scratch)) for cell in pending]
     free = [0.0] * max(workers, 1)  # when each worker is next free
     plan = []
     while free and queue:
         start = min(free)
-        pick = next((i for i, (_, left) in enumerate(queue) if left is not None and now + start + left <= deadline), None)
+        pick = next((i for i, (_, left) in enumerate(queue) if ends_by(left, now + start, deadline)), None)
         free.remove(start)
         if pick is not None:
             cell, left = queue.pop(pick)
