@@ -328,8 +328,8 @@ def register_commands(app: typer.Typer) -> None:
         deadline: Annotated[
             Optional[str],  # noqa: UP045
             typer.Option(
-                help="HH:MM (local) or an ISO date and time: start only the cells whose projected wall time ends by then; "
-                "a cell that would not is passed over for a later, shorter one and left for the next run."
+                help="HH:MM (local; the next time the clock shows it) or an ISO date and time: start only the cells whose "
+                "projected wall time ends by then; a cell that would not is passed over for a later, shorter one and left for the next run."
             ),
         ] = None,
     ) -> None:

@@ -326,12 +326,15 @@ def test_a_deadline_passes_over_the_cells_that_would_not_finish_by_it_and_defers
     assert [c.key for c in bench.pending_cells(protocol, store)] == [cast.key, protocol.cells[3].key]
 
 
-def test_deadline_parses_a_local_time_today_or_an_iso_time_and_refuses_a_past_one():
+def test_deadline_parses_the_next_local_time_or_an_iso_time_and_refuses_a_past_iso_one():
+    """HH:MM is the next time the clock shows it, so 00:30 named at 22:00 is tomorrow's; an ISO time is taken as given."""
     now = datetime(2026, 12, 22, 14, 0)
     assert bench.parse_deadline("16:30", now) == datetime(2026, 12, 22, 16, 30).timestamp()
+    assert bench.parse_deadline("13:59", now) == datetime(2026, 12, 23, 13, 59).timestamp()
+    assert bench.parse_deadline("00:30", datetime(2026, 12, 23, 22, 0)) == datetime(2026, 12, 24, 0, 30).timestamp()
     assert bench.parse_deadline("2026-12-23T09:15", now) == datetime(2026, 12, 23, 9, 15).timestamp()
     with pytest.raises(ValueError, match="is past"):
-        bench.parse_deadline("13:59", now)
+        bench.parse_deadline("2026-12-22T13:59", now)
     with pytest.raises(ValueError, match="give HH:MM or an ISO date and time"):
         bench.parse_deadline("soon", now)
     with pytest.raises(ValueError, match="give HH:MM or an ISO date and time"):

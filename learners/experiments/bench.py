@@ -36,7 +36,7 @@ import traceback
 from collections.abc import Iterator
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 from dataclasses import asdict, dataclass, field
-from datetime import datetime, timezone
+from datetime import datetime, timedelta, timezone
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, NamedTuple
 
@@ -489,13 +489,16 @@ def run_benchmark(
 
 
 def parse_deadline(text: str, now: datetime | None = None) -> float:
-    """A `--deadline` as a `time.time()` value: "HH:MM" today (local time) or an ISO date and time; a past one is an
-    error."""
+    """A `--deadline` as a `time.time()` value: "HH:MM" (local time) is the next time the clock shows it, tomorrow's
+    when today's has passed, so a session that runs past midnight can name its end; an ISO date and time in the past
+    is an error."""
     now = now or datetime.now()
     try:
         if re.fullmatch(r"\d{1,2}:\d{2}", text):
             hours, minutes = map(int, text.split(":"))
             when = now.replace(hour=hours, minute=minutes, second=0, microsecond=0)
+            if when <= now:
+                when += timedelta(days=1)
         else:
             when = datetime.fromisoformat(text)
     except ValueError as err:
