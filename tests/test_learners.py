@@ -332,6 +332,27 @@ def test_training_loop_logs_checkpoints_and_resumes_identically(spec, dataset, t
     assert (tmp_path / "whole" / "config.json").exists()
 
 
+def test_learners_of_one_seed_train_on_the_same_batches(spec, dataset):
+    """The benchmark's pairing by seed: the batches depend on the run's seed, not on the learner."""
+
+    def batches_seen(name: str, seed: int) -> list[torch.Tensor]:
+        learner, seen = learners.make(name, spec, seed=0), []
+        update = learner.update
+
+        def recording_update(batch):
+            parts = (batch.observations["agent_0"], batch.actions["agent_1"], batch.rewards)
+            seen.append(torch.cat([part.flatten().float() for part in parts]))
+            return update(batch)
+
+        learner.update = recording_update
+        learners.train(learner, dataset, TrainConfig(steps=4, batch_size=16, eval_every=4, eval_episodes=1, seed=seed), learner_name=name)
+        return seen
+
+    independent, centralized, other_seed = batches_seen("i-bcq", 4), batches_seen("bcq", 4), batches_seen("i-bcq", 5)
+    assert len(independent) == 4 and all(torch.equal(a, b) for a, b in zip(independent, centralized, strict=True))
+    assert not any(torch.equal(a, b) for a, b in zip(independent, other_seed, strict=True))
+
+
 class Interrupted(Exception):
     pass
 
