@@ -216,6 +216,7 @@ def test_report_lists_missing_cells_and_applies_the_decision_rule(tmp_path):
     # paired by seed: 50 - 5 and 70 - 5, mean 55 with the two differences as the interval's ends, ahead on both seeds
     assert f"| CAST-BCQ - CAST-BCQ [vae_mode] | `{DATASET}` | 2 | 55.00 [45.00, 65.00] | 2 of 2 |" in text
     assert "CAST-BCQ - CAST-BCQ [joint_greedy]" not in text  # no run recorded it
+    assert f"| CAST-BCQ on {DATASET} seed 0 | 0 | 10 | 11 | test CPU | ? | abababababab |" in text  # timed from step 0
     assert (tmp_path / "performance-profile.png").read_bytes()[:4] == b"\x89PNG"
     assert (tmp_path / "curves-test-hopper-3x1-tiny-v0.png").read_bytes()[:4] == b"\x89PNG"
 

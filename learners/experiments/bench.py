@@ -922,14 +922,15 @@ def report_markdown(protocol: Protocol, records: dict[str, dict[str, Any]], extr
         why = "not used; the protocol's amendments say why a run was superseded"
         lines += ["", f"Store files that belong to no cell of the protocol in force ({why}):", ""]
         lines += [f"- `{path.name}` in `{path.parent.name}`" for path in extra]
-    lines += ["", "## Runs", "", "| run | CPU s | wall s | CPU model | commit | dataset sha256 |", "|---|---|---|---|---|---|"]
+    lines += ["", "## Runs", "", "Seconds count from the step given to the run's end: a resumed run's earlier attempts went untimed.", ""]
+    lines += ["| run | timed from step | CPU s | wall s | CPU model | commit | dataset sha256 |", "|---|---|---|---|---|---|---|"]
     for cell in protocol.cells:
         r = records.get(cell.key)
         if r is not None:
             commit = (r["git"].get("commit") or "?")[:10] + (" (changes)" if r["git"].get("dirty") else "")
             lines.append(
-                f"| {cell.describe()} | {r['cpu_seconds']:.0f} | {r['wall_seconds']:.0f} | {r['cpu_model']} | {commit} | "
-                f"{(r['dataset']['sha256'] or '?')[:12]} |"
+                f"| {cell.describe()} | {r['timed_from_step']} | {r['cpu_seconds']:.0f} | {r['wall_seconds']:.0f} | {r['cpu_model']} | "
+                f"{commit} | {(r['dataset']['sha256'] or '?')[:12]} |"
             )
     shas = {}
     for r in records.values():
