@@ -397,6 +397,25 @@ def register_commands(app: typer.Typer) -> None:
         for line in benchmark.status_lines(spec, store, scratch):
             typer.echo(line)
 
+    @bench.command("rerun")
+    def bench_rerun(
+        protocol: Annotated[Path, typer.Argument(help="The protocol file, e.g. examples/results/mamujoco/benchmark/PROTOCOL.md.")],
+        run: Annotated[Path, typer.Argument(help="A store file of its, e.g. store/mamujoco-hopper-3x1-medium-expert-v1/bc-seed0.json.")],
+        scratch: Annotated[Optional[Path], typer.Option(help="Where the new run goes, in a new folder (default: runs/bench/NAME).")] = None,  # noqa: UP045
+    ) -> None:
+        """Train a stored run again from step 0 and compare every evaluated number with its store file; exit 1 where one differs."""
+        from learners.experiments import bench as benchmark
+
+        spec = benchmark.read_protocol(protocol)
+        fresh, differences = benchmark.rerun(spec, run, scratch if scratch is not None else benchmark.default_scratch(spec), progress=True)
+        plain = {"soft_wrap": True, "markup": False}
+        if differences:
+            shown = differences[:20] + ([f"... and {len(differences) - 20} more"] if len(differences) > 20 else [])
+            console.print(f"the rerun ({fresh}) differs from {run} in {len(differences)} numbers:", *shown, sep="\n", **plain)
+            raise typer.Exit(1)
+        rows = len(benchmark.read_record(fresh)["evaluations"])
+        console.print(f"reproduced: the rerun ({fresh}) matches {run} in every number of its {rows} evaluations", **plain)
+
     @bench.command("report")
     def bench_report(
         protocol: Annotated[Path, typer.Argument(help="The protocol file, e.g. examples/results/mamujoco/benchmark/PROTOCOL.md.")],

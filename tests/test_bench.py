@@ -342,6 +342,32 @@ def test_deadline_parses_the_next_local_time_or_an_iso_time_and_refuses_a_past_i
         bench.parse_deadline("25:00", now)
 
 
+def test_rerun_reproduces_a_stored_run_and_names_each_number_that_differs(tmp_path):
+    write_tiny_dataset()
+    protocol = bench.read_protocol(write_protocol(tmp_path))
+    store, scratch = tmp_path / "store", tmp_path / "runs"
+    bc = protocol.cells[1]
+    stored = bench.run_cell(protocol, bc, store, scratch)
+    result = CliRunner().invoke(app, ["bench", "rerun", str(protocol.path), str(stored), "--scratch", str(scratch)])
+    assert result.exit_code == 0, result.output
+    assert "reproduced: the rerun (" in result.output and "in every number of its 2 evaluations" in result.output
+
+    record = bench.read_record(stored)
+    record["evaluations"][1]["return_mean"] += 1.0  # as if the code had changed what the last evaluation returns
+    bench.write_record(store, bc, record)
+    fresh, differences = bench.rerun(protocol, stored, scratch)
+    now = bench.read_record(fresh)["evaluations"][1]["return_mean"]
+    assert differences == [f"step 4 return_mean: {now + 1.0!r} stored, {now!r} now"]
+    assert len(list(scratch.glob("rerun-bc-seed0-*"))) == 2  # each rerun in a folder of its own: never one resumed
+    result = CliRunner().invoke(app, ["bench", "rerun", str(protocol.path), str(stored), "--scratch", str(scratch)])
+    assert result.exit_code == 1 and "differs from" in result.output and "step 4 return_mean" in result.output
+
+    record["cell"]["seed"] = 7
+    bench.write_record(store, bc, record)
+    with pytest.raises(bench.StoreError, match="is no cell of the protocol in force"):
+        bench.rerun(protocol, stored, scratch)
+
+
 def test_the_committed_benchmark_store_verifies_against_its_protocol_in_force():
     """Every committed run file passes the checks the report makes, under the protocol's last amendment; a file that
     no amendment keeps (a superseded run) is listed as belonging to no cell, never scored."""

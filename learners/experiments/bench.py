@@ -17,7 +17,8 @@ sha256 over its own canonical content. Reading the store recomputes that sha256
 and checks the file against the protocol's cell, so a tampered or misplaced
 file is refused. Runs train in a scratch folder (``runs/bench/<name>/...``)
 that resumes from its checkpoint after a kill; only the store is committed, and
-the report never reads the scratch folders.
+the report never reads the scratch folders. `rerun` trains a stored run again,
+in a folder of its own, and names every number in which it differs from the file.
 """
 
 from __future__ import annotations
@@ -31,6 +32,7 @@ import platform
 import re
 import subprocess
 import sys
+import tempfile
 import time
 import traceback
 from collections.abc import Iterator
@@ -345,7 +347,7 @@ def log_attempt(scratch: Path, cell: Cell, from_step: int) -> list[dict[str, Any
     return attempts
 
 
-def run_cell(protocol: Protocol, cell: Cell, store: Path, scratch: Path) -> Path:
+def run_cell(protocol: Protocol, cell: Cell, store: Path, scratch: Path, progress: bool = False) -> Path:
     """Train one cell in its scratch folder (resuming it if present) and write its store file; returns that file."""
     os.environ["OMP_NUM_THREADS"] = "1"
     import torch
@@ -368,7 +370,7 @@ def run_cell(protocol: Protocol, cell: Cell, store: Path, scratch: Path) -> Path
     timed_from = _logged_step(folder)
     attempts = log_attempt(scratch, cell, timed_from)
     cpu, wall = time.process_time(), time.perf_counter()
-    history = learners.train(learner, dataset, train, learner_name=cell.learner, out_dir=folder, run_config=run_config)
+    history = learners.train(learner, dataset, train, learner_name=cell.learner, out_dir=folder, progress=progress, run_config=run_config)
     cpu, wall = time.process_time() - cpu, time.perf_counter() - wall
     ours = dataset.metadata.get("ma_offline_envs", {})
     record = {
@@ -407,6 +409,39 @@ def _attempt(protocol: Protocol, cell: Cell, store: Path, scratch: Path) -> tupl
         folder.mkdir(parents=True, exist_ok=True)
         write_atomic(folder / ERROR_LOG, traceback.format_exc())
         return None, f"{type(err).__name__}: {err}"
+
+
+def rerun(protocol: Protocol, path: Path, scratch: Path, progress: bool = False) -> tuple[Path, list[str]]:
+    """Train a store file's run again from step 0 in a new folder under `scratch`; its new store file and the numbers
+    that differ from the stored ones (none: the run reproduced). A run depends only on its seed, dataset and code."""
+    stored = read_record(path)
+    cell = next((c for c in protocol.cells if c.summary() == stored.get("cell")), None)
+    if cell is None:
+        raise StoreError(f"{path}: its run ({stored.get('cell')}) is no cell of the protocol in force")
+    _check_cell(protocol, cell, stored, path)
+    scratch.mkdir(parents=True, exist_ok=True)
+    folder = Path(tempfile.mkdtemp(prefix=f"rerun-{slug(cell.name)}-seed{cell.seed}-", dir=scratch))  # never resumes a run
+    fresh = run_cell(protocol, cell, folder / "store", folder, progress=progress)
+    return fresh, record_differences(stored, read_record(fresh))
+
+
+def record_differences(stored: dict[str, Any], fresh: dict[str, Any]) -> list[str]:
+    """One line per dataset checksum or evaluation number (return, loss, control) in which two records of a cell differ."""
+    lines = []
+    if stored["dataset"]["sha256"] != fresh["dataset"]["sha256"]:
+        lines.append(f"dataset sha256: {stored['dataset']['sha256']} stored, {fresh['dataset']['sha256']} now")
+    left = {row["step"]: row for row in stored["evaluations"]}
+    for row in fresh["evaluations"]:
+        before = left.pop(row["step"], None)
+        if before is None:
+            lines.append(f"step {row['step']}: not in the store file")
+            continue
+        lines += [
+            f"step {row['step']} {key}: {before.get(key)!r} stored, {row.get(key)!r} now"
+            for key in sorted(set(before) | set(row))
+            if before.get(key) != row.get(key)
+        ]
+    return lines + [f"step {step}: not in the rerun" for step in left]
 
 
 def pending_cells(protocol: Protocol, store: Path) -> list[Cell]:
