@@ -290,7 +290,6 @@ def test_run_stores_each_run_skips_finished_cells_and_resumes_a_killed_one(tmp_p
 
 
 def test_a_deadline_passes_over_the_cells_that_would_not_finish_by_it_and_defers_them(tmp_path):
-    write_tiny_dataset()
     spec = json.loads(json.dumps(TINY))
     # the protocol's rates: a CAST-BCQ run takes 1e6 CPU seconds, a BC run 60; once a BC run is stored its host factor
     # (its measured seconds over 60, a few hundredths here) scales the rates: CAST-BCQ still cannot fit
@@ -307,6 +306,18 @@ def test_a_deadline_passes_over_the_cells_that_would_not_finish_by_it_and_defers
     # the dry run's plan: two workers take the first cells that fit, in the protocol's order, as each frees
     plan = bench.deadline_plan(protocol, store, scratch, workers=2, deadline=1000.0 + 150, now=1000.0)
     assert [(c.name, c.seed, start, end) for c, start, end in plan] == [("BC", 0, 0, 60), ("BC again", 0, 0, 60), ("BC", 1, 60, 120)]
+    # it says which cells build their dataset first, since the projection leaves a build's minutes out
+    build = "(builds its dataset first, minutes not counted; it then checks the deadline again)"
+    lines = bench.deadline_lines(protocol, store, scratch, workers=2, deadline=time.time() + 150)
+    assert len(lines) == 4 and all(line.endswith(build) for line in lines[1:])
+    write_tiny_dataset()
+    lines = bench.deadline_lines(protocol, store, scratch, workers=2, deadline=time.time() + 150)
+    assert len(lines) == 4 and not any(build in line for line in lines)
+
+    # a worker checks the deadline again once its dataset is loaded: a cell that no longer fits is not trained
+    path, error, deferred = bench._attempt(protocol, cast, store, scratch, deadline=time.time() + 600)
+    assert path is None and error is None and not bench.run_folder(scratch, cast).exists()
+    assert re.fullmatch(r"projected \d+ min once its dataset was ready, would not finish by \d\d:\d\d", deferred)
 
     outcomes = list(bench.run_benchmark(protocol, store, scratch, workers=1, progress=False, deadline=time.time() + 600))
     ran = [(o.cell.name, o.cell.seed, o.error) for o in outcomes if o.deferred is None]

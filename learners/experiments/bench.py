@@ -400,15 +400,26 @@ def run_cell(protocol: Protocol, cell: Cell, store: Path, scratch: Path, progres
     return write_record(store, cell, json.loads(json.dumps(record, default=str)))
 
 
-def _attempt(protocol: Protocol, cell: Cell, store: Path, scratch: Path) -> tuple[Path | None, str | None]:
-    """(store file, None), or (None, the error's line) with the traceback in the run folder's error.log."""
+def _attempt(
+    protocol: Protocol, cell: Cell, store: Path, scratch: Path, deadline: float | None = None
+) -> tuple[Path | None, str | None, str | None]:
+    """(store file, None, None); (None, the error's line, None) with the traceback in the run folder's error.log; or
+    (None, None, why it was deferred) where, with its dataset loaded (built first, for minutes, where it was absent:
+    the projection does not count a build), the run would no longer finish by the `deadline`."""
+    import ma_offline_envs
+
     try:
-        return run_cell(protocol, cell, store, scratch), None
+        if deadline is not None:
+            ma_offline_envs.load_dataset(cell.dataset, progress=False)
+            left = wall_seconds_left(protocol, cell, read_store(protocol, store)[0], scratch)
+            if not ends_by(left, time.time(), deadline):
+                return None, None, deferral(left, deadline, " once its dataset was ready")
+        return run_cell(protocol, cell, store, scratch), None, None
     except Exception as err:  # one run's failure must not end the others
         folder = run_folder(scratch, cell)
         folder.mkdir(parents=True, exist_ok=True)
         write_atomic(folder / ERROR_LOG, traceback.format_exc())
-        return None, f"{type(err).__name__}: {err}"
+        return None, f"{type(err).__name__}: {err}", None
 
 
 def rerun(protocol: Protocol, path: Path, scratch: Path, progress: bool = False) -> tuple[Path, list[str]]:
@@ -473,6 +484,7 @@ def run_benchmark(
     With a `deadline` (a `time.time()` value) a cell starts only if its projected wall time (`wall_seconds_left`)
     ends before it: a machine that does not outlive the session loses a run still going, so a cell that would not
     finish is passed over for a later, shorter one, and yielded as deferred at the end; the next `run` starts with it.
+    A run checks again once its dataset is loaded, since building an absent one takes minutes the projection leaves out.
     """
     import ma_offline_envs
 
@@ -507,7 +519,7 @@ def run_benchmark(
                 if cell is None:
                     break
                 queue.remove(cell)
-                running[pool.submit(_attempt, protocol, cell, store, scratch)] = cell
+                running[pool.submit(_attempt, protocol, cell, store, scratch, deadline)] = cell
                 started += 1
             if not running:
                 break
@@ -515,12 +527,15 @@ def run_benchmark(
             for future in finished:
                 yield Outcome(running.pop(future), *future.result())
     if deadline is not None and (max_runs is None or started < max_runs):
-        by = datetime.fromtimestamp(deadline).strftime("%H:%M")
         records = read_store(protocol, store)[0]
         for cell in queue:
-            left = wall_seconds_left(protocol, cell, records, scratch)
-            why = "no projection" if left is None else f"projected {left / 60:.0f} min"
-            yield Outcome(cell, deferred=f"{why}, would not finish by {by}")
+            yield Outcome(cell, deferred=deferral(wall_seconds_left(protocol, cell, records, scratch), deadline))
+
+
+def deferral(left: float | None, deadline: float, when: str = "") -> str:
+    """Why a cell needing `left` wall seconds (None: no projection) `when` was not started before the deadline."""
+    why = "no projection" if left is None else f"projected {left / 60:.0f} min"
+    return f"{why}{when}, would not finish by {datetime.fromtimestamp(deadline):%H:%M}"
 
 
 def parse_deadline(text: str, now: datetime | None = None) -> float:
@@ -618,7 +633,8 @@ def wall_factor(records: dict[str, dict[str, Any]]) -> float:
 
 def wall_seconds_left(protocol: Protocol, cell: Cell, records: dict[str, dict[str, Any]], scratch: Path) -> float | None:
     """The wall seconds a cell still needs: its projected CPU seconds for the steps its run folder has not logged,
-    times the stored runs' `wall_factor`; None without a projection. A dataset still to build is not counted."""
+    times the stored runs' `wall_factor`; None without a projection. A dataset still to build is not counted (a run
+    checks the deadline again once its dataset is ready: `_attempt`)."""
     seconds, _ = projected_seconds(protocol, cell, records)
     if seconds is None:
         return None
@@ -676,13 +692,17 @@ def deadline_plan(
 
 def deadline_lines(protocol: Protocol, store: Path, scratch: Path, workers: int, deadline: float) -> list[str]:
     """`--dry-run --deadline`: the cells that would start before the deadline, when, and when each would end."""
+    import ma_offline_envs
+
     now = time.time()
     plan = deadline_plan(protocol, store, scratch, workers, deadline, now)
     left = len(pending_cells(protocol, store)) - len(plan)
     by = datetime.fromtimestamp(deadline).strftime("%H:%M")
+    local = {info.dataset_id for info in ma_offline_envs.list_datasets() if info.local}
     lines = [f"by {by} with {workers} worker{'s' * (workers > 1)}: {len(plan)} cells start, {left} wait for a later run"]
     for cell, start, end in plan:
-        lines.append(f"  start +{start / 60:>4.0f} min, end +{end / 60:>4.0f} min  {cell.describe()}")
+        build = "" if cell.dataset in local else "  (builds its dataset first, minutes not counted; it then checks the deadline again)"
+        lines.append(f"  start +{start / 60:>4.0f} min, end +{end / 60:>4.0f} min  {cell.describe()}{build}")
     return lines
 
 
