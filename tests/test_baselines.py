@@ -359,18 +359,30 @@ def test_cfcql_softmin_weights_are_per_sample_without_gradient(spec, hopper):
 
 
 def test_cfcql_uniform_weights_reproduce_the_numbers_before_softmin(spec, hopper):
-    # recorded from the learner before lambda_weights existed (seed 0, 12 updates of 32 rows); bit-identical there
-    # on the machine that recorded them, compared to float32 precision here so other BLAS builds pass
+    # recorded from the learner before lambda_weights existed (seed 0, 12 updates of 32 rows), on a CPU of each kernel
+    # family PyTorch picks (AVX2: 2026-12, AVX-512: 2026-12-24, where 438f5dc^ and this tree gave the same bits).
+    # Twelve Adam steps carry the two families' last-bit differences to 3.6e-4 relative, so each is compared with its
+    # own numbers to float32 precision; another family is held to 2e-3, a few times that measured spread.
     recorded = {
-        "td_loss": 1.622907042503357,
-        "cql_loss": 5.582873821258545,
-        "q_mean": 0.1711018681526184,
-        "actor_loss": -0.27273979783058167,
+        "AVX2": {
+            "td_loss": 1.622907042503357,
+            "cql_loss": 5.582873821258545,
+            "q_mean": 0.1711018681526184,
+            "actor_loss": -0.27273979783058167,
+        },
+        "AVX512": {
+            "td_loss": 1.623488426208496,
+            "cql_loss": 5.582937240600586,
+            "q_mean": 0.17105303704738617,
+            "actor_loss": -0.27272605895996094,
+        },
     }
+    capability = torch.backends.cpu.get_cpu_capability()
+    expected, rel = (recorded[capability], 1e-5) if capability in recorded else (recorded["AVX2"], 2e-3)
     for extra in ({}, {"lambda_weights": "uniform"}):
         learner, metrics = trained("cfcql", spec, hopper, updates=12, **extra)
-        assert set(metrics) == set(recorded) and not hasattr(learner, "behavior")
-        assert {k: float(v) for k, v in metrics.items()} == pytest.approx(recorded, rel=1e-5)
+        assert set(metrics) == set(expected) and not hasattr(learner, "behavior")
+        assert {k: float(v) for k, v in metrics.items()} == pytest.approx(expected, rel=rel)
     # its checkpoints keep the config record of before, so those still load
     assert not {"lambda_weights", "cf_tau", "behavior_hidden"} & set(learner.state_dict()["config"])
 
