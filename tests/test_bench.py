@@ -135,6 +135,31 @@ def test_dry_run_scales_the_protocol_rates_by_the_stored_runs_host(tmp_path):
     assert "cells without a rate: 2" in result.output  # CAST-BCQ's: no rate, no run of its own
 
 
+def test_projection_scales_the_runs_of_other_hosts_to_this_one(tmp_path):
+    rates = {"bc": {"hopper-3x1": 4.0}, "cast-bcq": {"hopper-3x1": 4 / 100}}  # a run: 1 CPU-s for BC, 100 for CAST-BCQ
+    protocol = bench.read_protocol(write_protocol(tmp_path, {**TINY, "projection": {"updates_per_cpu_second": rates}}))
+    cells = {(cell.name, cell.seed): cell for cell in protocol.cells}
+    slow, fast = "Old CPU (family 23 model 1, 1996 MHz, avx2 fma)", "New CPU (family 26 model 2, 2596 MHz, avx512f avx2 fma)"
+    records = {}
+    for (name, seed), host, seconds in ((("BC", 0), slow, 10.0), (("BC again", 0), fast, 1.0)):  # the slow host: 10x the rate
+        cell = cells[name, seed]
+        records[cell.key] = {**fake_record(protocol, cell, [1.0, 2.0]), "cpu_model": host, "cpu_seconds": seconds}
+
+    def projected(name, seed, host):
+        seconds, source = bench.projected_seconds(protocol, cells[name, seed], records, host)
+        return round(seconds, 6), source
+
+    # BC ran on the slow host only; the fast host needs a tenth of its time (1 s against the same rate's 10 s)
+    fast_later = fast.replace("2596 MHz", "2601 MHz")  # the same kind of host a few MHz apart
+    assert projected("BC", 1, fast_later) == (1.0, "measured on other hosts (1 run) x 0.10 (this host)")
+    assert projected("BC", 1, slow) == (10.0, "measured (1 run)")
+    assert projected("BC", 1, "Unknown CPU") == (10.0, "measured (1 run)")  # no run here yet: the runs elsewhere, as they are
+    # no run of CAST-BCQ anywhere: the rate, scaled by this host's runs, or by all where this host has none
+    assert projected("CAST-BCQ", 0, fast) == (100.0, "protocol rate x 1.00 (this host)")
+    assert projected("CAST-BCQ", 0, slow) == (1000.0, "protocol rate x 10.00 (this host)")
+    assert projected("CAST-BCQ", 0, "Unknown CPU") == (550.0, "protocol rate x 5.50 (stored runs)")  # median of 10 and 1
+
+
 def test_statistics_match_hand_computed_values():
     assert stats.iqm(np.arange(1.0, 9.0)) == 4.5  # 8 runs: cut 2 at each end, mean of 3, 4, 5, 6
     assert stats.iqm(np.array([1.0, 2.0, 9.0])) == 4.0  # 3 runs: nothing to cut
@@ -309,7 +334,7 @@ def test_a_deadline_passes_over_the_cells_that_would_not_finish_by_it_and_defers
     # it says which cells build their dataset first, since the projection leaves a build's minutes out
     build = "(builds its dataset first, minutes not counted; it then checks the deadline again)"
     lines = bench.deadline_lines(protocol, store, scratch, workers=2, deadline=time.time() + 150)
-    assert len(lines) == 4 and all(line.endswith(build) for line in lines[1:])
+    assert len(lines) == 4 and lines[1].endswith(build) and not any(build in line for line in lines[2:])  # the first builds it
     write_tiny_dataset()
     lines = bench.deadline_lines(protocol, store, scratch, workers=2, deadline=time.time() + 150)
     assert len(lines) == 4 and not any(build in line for line in lines)

@@ -411,7 +411,7 @@ def _attempt(
     try:
         if deadline is not None:
             ma_offline_envs.load_dataset(cell.dataset, progress=False)
-            left = wall_seconds_left(protocol, cell, read_store(protocol, store)[0], scratch)
+            left = wall_seconds_left(protocol, cell, read_store(protocol, store)[0], scratch, cpu_model())
             if not ends_by(left, time.time(), deadline):
                 return None, None, deferral(left, deadline, " once its dataset was ready")
         return run_cell(protocol, cell, store, scratch), None, None
@@ -491,6 +491,7 @@ def run_benchmark(
     queue = pending_cells(protocol, store)
     for cell in queue:
         protocol.train_config(cell.seed)  # a protocol this tree cannot train fails before any run starts
+    host = cpu_model()
 
     def next_cell() -> Cell | None:
         """The first queued cell that would finish by the deadline, projected from the store as it is now."""
@@ -498,7 +499,7 @@ def run_benchmark(
             return queue[0] if queue else None
         records = read_store(protocol, store)[0]
         now = time.time()
-        return next((cell for cell in queue if ends_by(wall_seconds_left(protocol, cell, records, scratch), now, deadline)), None)
+        return next((cell for cell in queue if ends_by(wall_seconds_left(protocol, cell, records, scratch, host), now, deadline)), None)
 
     # Build the first run's dataset here, with a progress bar, before any worker starts; a later dataset is built by
     # the first run that needs it (under the datasets root's lock, which another run of it waits on) while the other
@@ -529,7 +530,7 @@ def run_benchmark(
     if deadline is not None and (max_runs is None or started < max_runs):
         records = read_store(protocol, store)[0]
         for cell in queue:
-            yield Outcome(cell, deferred=deferral(wall_seconds_left(protocol, cell, records, scratch), deadline))
+            yield Outcome(cell, deferred=deferral(wall_seconds_left(protocol, cell, records, scratch, host), deadline))
 
 
 def deferral(left: float | None, deadline: float, when: str = "") -> str:
@@ -599,25 +600,52 @@ def host_factor(protocol: Protocol, records: dict[str, dict[str, Any]]) -> float
     return float(np.median(ratios)) if ratios else None
 
 
-def projected_seconds(protocol: Protocol, cell: Cell, records: dict[str, dict[str, Any]]) -> tuple[float | None, str]:
-    """A cell's CPU seconds: measured in the store (same learner entry and dataset), else the protocol's rates scaled
-    by the stored runs' `host_factor` (the projection's rates were measured on one host; hosts differ)."""
-    measured = [
-        seconds
-        for r in records.values()
-        if r["cell"]["name"] == cell.name
-        and r["cell"]["dataset"] == cell.dataset
-        and (seconds := _measured_seconds(protocol, r)) is not None
-    ]
-    if measured:
-        return float(np.mean(measured)), f"measured ({len(measured)} run{'s' * (len(measured) > 1)})"
+def host_kind(model: str) -> str:
+    """A `cpu_model` without its clock, which virtual machines of one kind report a few MHz apart."""
+    return re.sub(r", \d+ MHz", "", model)
+
+
+def projected_seconds(
+    protocol: Protocol, cell: Cell, records: dict[str, dict[str, Any]], host: str | None = None
+) -> tuple[float | None, str]:
+    """A cell's CPU seconds on `host` (a `cpu_model`; None: on the stored runs' hosts, pooled).
+
+    Measured in the store (same learner entry and dataset) on `host`; else measured on other hosts, times how much
+    `host` needs of their time (the ratio of `host_factor`s: one such host ran these cells 9 times faster than
+    another); else the protocol's rates times the `host_factor` of `host`'s stored runs (or of all of them, where
+    `host` has none): the rates were measured on one host, and hosts differ.
+    """
+    kind = None if host is None else host_kind(host)
+    here = {k: r for k, r in records.items() if kind is None or host_kind(r.get("cpu_model", "")) == kind}
+    others = {k: r for k, r in records.items() if k not in here}
+
+    def measured(runs: dict[str, dict[str, Any]]) -> list[float]:
+        return [
+            seconds
+            for r in runs.values()
+            if r["cell"]["name"] == cell.name
+            and r["cell"]["dataset"] == cell.dataset
+            and (seconds := _measured_seconds(protocol, r)) is not None
+        ]
+
+    def runs(n: int) -> str:
+        return f"{n} run{'s' * (n > 1)}"
+
+    if own := measured(here):
+        return float(np.mean(own)), f"measured ({runs(len(own))})"
+    mine, theirs = host_factor(protocol, here), host_factor(protocol, others)
+    if elsewhere := measured(others):
+        if mine is None or theirs is None:
+            return float(np.mean(elsewhere)), f"measured ({runs(len(elsewhere))})"
+        ratio = mine / theirs
+        return float(np.mean(elsewhere)) * ratio, f"measured on other hosts ({runs(len(elsewhere))}) x {ratio:.2f} (this host)"
     seconds = _rate_seconds(protocol, cell)
     if seconds is None:
         return None, "no rate"
-    factor = host_factor(protocol, records)
+    factor = mine if mine is not None else host_factor(protocol, records)
     if factor is None:
         return seconds, "protocol rate"
-    return seconds * factor, f"protocol rate x {factor:.2f} (stored runs)"
+    return seconds * factor, f"protocol rate x {factor:.2f} ({'this host' if mine is not None and others else 'stored runs'})"
 
 
 def ends_by(left: float | None, start: float, deadline: float) -> bool:
@@ -631,11 +659,13 @@ def wall_factor(records: dict[str, dict[str, Any]]) -> float:
     return max(1.0, float(np.median(ratios))) if ratios else 1.0
 
 
-def wall_seconds_left(protocol: Protocol, cell: Cell, records: dict[str, dict[str, Any]], scratch: Path) -> float | None:
-    """The wall seconds a cell still needs: its projected CPU seconds for the steps its run folder has not logged,
+def wall_seconds_left(
+    protocol: Protocol, cell: Cell, records: dict[str, dict[str, Any]], scratch: Path, host: str | None = None
+) -> float | None:
+    """The wall seconds a cell still needs on `host`: its projected CPU seconds for the steps its run folder has not logged,
     times the stored runs' `wall_factor`; None without a projection. A dataset still to build is not counted (a run
     checks the deadline again once its dataset is ready: `_attempt`)."""
-    seconds, _ = projected_seconds(protocol, cell, records)
+    seconds, _ = projected_seconds(protocol, cell, records, host)
     if seconds is None:
         return None
     steps = protocol.spec["train"]["steps"]
@@ -655,8 +685,9 @@ def dry_run_lines(protocol: Protocol, store: Path, max_runs: int | None = None) 
     ]
     totals: dict[str, float] = {}
     unknown = 0
+    host = cpu_model()
     for i, cell in enumerate(planned, 1):
-        seconds, source = projected_seconds(protocol, cell, records)
+        seconds, source = projected_seconds(protocol, cell, records, host)
         hours = "?" if seconds is None else f"{seconds / 3600:.2f}"
         lines.append(f"{i:>3}  {cell.role:<11} {cell.dataset:<42} {cell.name:<18} {cell.seed:>4} {hours:>7}  {source}")
         if seconds is None:
@@ -676,7 +707,8 @@ def deadline_plan(
     first pending cell, in the protocol's order, whose `wall_seconds_left` ends by the deadline."""
     records, _ = read_store(protocol, store)
     pending = [cell for cell in protocol.cells if cell.key not in records]
-    queue = [(cell, wall_seconds_left(protocol, cell, records, scratch)) for cell in pending]
+    host = cpu_model()
+    queue = [(cell, wall_seconds_left(protocol, cell, records, scratch, host)) for cell in pending]
     free = [0.0] * max(workers, 1)  # when each worker is next free
     plan = []
     while free and queue:
@@ -702,6 +734,7 @@ def deadline_lines(protocol: Protocol, store: Path, scratch: Path, workers: int,
     lines = [f"by {by} with {workers} worker{'s' * (workers > 1)}: {len(plan)} cells start, {left} wait for a later run"]
     for cell, start, end in plan:
         build = "" if cell.dataset in local else "  (builds its dataset first, minutes not counted; it then checks the deadline again)"
+        local.add(cell.dataset)
         lines.append(f"  start +{start / 60:>4.0f} min, end +{end / 60:>4.0f} min  {cell.describe()}{build}")
     return lines
 
