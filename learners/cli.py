@@ -412,6 +412,8 @@ def register_commands(app: typer.Typer) -> None:
         if differences:
             shown = differences[:20] + ([f"... and {len(differences) - 20} more"] if len(differences) > 20 else [])
             console.print(f"the rerun ({fresh}) differs from {run} in {len(differences)} numbers:", *shown, sep="\n", **plain)
+            for line in benchmark.host_difference(spec, benchmark.read_record(run), benchmark.read_record(fresh)):
+                console.print(line, **plain)
             raise typer.Exit(1)
         rows = len(benchmark.read_record(fresh)["evaluations"])
         console.print(f"reproduced: the rerun ({fresh}) matches {run} in every number of its {rows} evaluations", **plain)

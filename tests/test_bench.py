@@ -397,6 +397,14 @@ def test_rerun_reproduces_a_stored_run_and_names_each_number_that_differs(tmp_pa
     assert len(list(scratch.glob("rerun-bc-seed0-*"))) == 2  # each rerun in a folder of its own: never one resumed
     result = CliRunner().invoke(app, ["bench", "rerun", str(protocol.path), str(stored), "--scratch", str(scratch)])
     assert result.exit_code == 1 and "differs from" in result.output and "step 4 return_mean" in result.output
+    assert "the rerun on" not in result.output  # one host: nothing to say about hosts
+    # a stored run of another kind of CPU: the rerun says so and compares the scores (the last 2 returns' mean here)
+    elsewhere = {**record, "cpu_model": "Old CPU (family 23 model 1, 1996 MHz, avx2 fma)"}
+    fresh_record = {**bench.read_record(fresh), "cpu_model": "New CPU (family 26 model 2, 2596 MHz, avx512f)"}
+    (line,) = bench.host_difference(protocol, elsewhere, fresh_record)
+    scores = [np.mean([row["return_mean"] for row in r["evaluations"]]) for r in (elsewhere, fresh_record)]
+    assert line.startswith("the stored run ran on Old CPU (family 23 model 1, avx2 fma), the rerun on New CPU (family 26 model 2")
+    assert line.endswith(f"normalized score {scores[0]:.2f} stored, {scores[1]:.2f} now")
 
     record["cell"]["seed"] = 7
     bench.write_record(store, bc, record)

@@ -455,6 +455,22 @@ def record_differences(stored: dict[str, Any], fresh: dict[str, Any]) -> list[st
     return lines + [f"step {step}: not in the rerun" for step in left]
 
 
+def host_difference(protocol: Protocol, stored: dict[str, Any], fresh: dict[str, Any]) -> list[str]:
+    """Where a rerun ran on another kind of CPU than its stored run: that, and both runs' scores. Another CPU's kernels
+    (AVX-512 against AVX2) round a float's last bits otherwise, and training grows the difference, so only the scores
+    compare; none where the hosts are of one kind."""
+    hosts = [host_kind(r.get("cpu_model", "")) for r in (stored, fresh)]
+    if hosts[0] == hosts[1]:
+        return []
+    score = protocol.spec["score"]
+    stored_score, fresh_score = (run_score(r, score["column"], score["last_evaluations"]) for r in (stored, fresh))
+    scores = "" if stored_score is None or fresh_score is None else f"; normalized score {stored_score:.2f} stored, {fresh_score:.2f} now"
+    return [
+        f"the stored run ran on {hosts[0]}, the rerun on {hosts[1]}: another CPU's kernels round the last bits of a float "
+        f"otherwise and training grows the difference, so only the scores compare{scores}"
+    ]
+
+
 def pending_cells(protocol: Protocol, store: Path) -> list[Cell]:
     """The protocol's cells without a store file, in the protocol's order."""
     records, _ = read_store(protocol, store)
