@@ -436,6 +436,26 @@ def test_paired_entries_are_each_learner_against_its_controls_and_an_arm_against
     ]
 
 
+def test_the_report_compares_a_variant_of_the_method_with_every_entry(tmp_path):
+    spec = json.loads(json.dumps(TINY))
+    spec["learners"]["CAST-BCQ (state)"] = {"learner": "cast-bcq", "hyperparameters": {"observations": "state"}}
+    spec["groups"][1]["learners"] = ["BC again", "CAST-BCQ (state)"]
+    protocol = bench.read_protocol(write_protocol(tmp_path, spec))
+    store = tmp_path / "store"
+    returns = {("CAST-BCQ", 0): [40.0, 60.0], ("BC", 0): [10.0, 20.0], ("CAST-BCQ (state)", 0): [30.0, 30.0]}
+    for cell in protocol.cells:
+        if (cell.name, cell.seed) in returns:
+            bench.write_record(store, cell, fake_record(protocol, cell, returns[cell.name, cell.seed]))
+    text = bench.report_markdown(protocol, *bench.read_store(protocol, store), figures=[])
+    section = text.split("## Variants of CAST-BCQ: P(V > X) on the decisive tasks")[1].split("## ")[0]
+    # the variant's one run scores 30: below CAST-BCQ's 50, above BC's 15; never against itself
+    rows = [line for line in section.splitlines() if line.startswith("| ")]
+    assert rows[0] == "| X | CAST-BCQ (state) |" and not any(row.startswith("| CAST-BCQ (state) |") for row in rows)
+    assert "| CAST-BCQ | 0.00 [0.00, 0.00] |" in section and "| BC | 1.00 [1.00, 1.00] |" in section
+    without = bench.report_markdown(bench.read_protocol(write_protocol(tmp_path)), *bench.read_store(protocol, store), figures=[])
+    assert "## Variants" not in without  # no variant of the method in the protocol, no section
+
+
 def test_status_tells_the_minutes_left_at_the_last_attempts_pace(tmp_path):
     protocol = bench.read_protocol(write_protocol(tmp_path))
     cell = protocol.cells[0]

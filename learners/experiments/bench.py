@@ -905,6 +905,36 @@ def paired_entries(protocol: Protocol) -> list[tuple[str, str]]:
     return pairs
 
 
+def variant_lines(protocol: Protocol, scores: Scores, options: dict[str, Any]) -> list[str]:
+    """P(V > X) on the decision's tasks for each variant V of the rule's method (its learner with other
+    hyperparameters: the arm's reading of the global state, as the paper's release ran it) against every other
+    entry: how the comparison comes out where the method runs as the release ran it. Descriptive: the rule decides."""
+    rule = protocol.spec["decision"]
+    variants = [name for name, reference in paired_entries(protocol) if reference == rule["method"]]
+    datasets = _datasets(protocol, rule["role"])
+    found = {v: tasks for v in variants if (tasks := scores.tasks(v, datasets)) is not None}
+    if not found:
+        return []
+    level = f"{100 * options['confidence']:.0f}%"
+    lines = [
+        f"## Variants of {rule['method']}: P(V > X) on the {rule['role']} tasks",
+        "",
+        f"Each variant V is {rule['method']} with other hyperparameters (the arm), against every entry [{level} stratified "
+        "bootstrap]. Descriptive: the verdict above is the rule's.",
+        "",
+        "| X | " + " | ".join(found) + " |",
+        "|---|" + "---|" * len(found),
+    ]
+    for entry in scores.entries:
+        theirs = scores.tasks(entry, datasets)
+        cells = [
+            "" if theirs is None or entry == v else str(stats.improvement_estimate(mine, theirs, **options)) for v, mine in found.items()
+        ]
+        if any(cells):
+            lines.append(f"| {entry} | " + " | ".join(cells) + " |")
+    return lines + [""]
+
+
 def paired_lines(protocol: Protocol, scores: Scores, options: dict[str, Any]) -> list[str]:
     """Per task, the mean over shared seeds of (entry - reference) in normalized score, its interval, and how many
     seeds the entry is ahead in: a paired comparison, tighter than comparing the two entries' spreads."""
@@ -1018,7 +1048,7 @@ def report_markdown(protocol: Protocol, records: dict[str, dict[str, Any]], extr
             cells.append("" if mine is None or theirs is None else str(stats.improvement_estimate(mine, theirs, **options)))
         if any(cells):
             lines.append(f"| {entry} | " + " | ".join(cells) + " |")
-    lines += ["", *paired_lines(protocol, scores, options)]
+    lines += ["", *variant_lines(protocol, scores, options), *paired_lines(protocol, scores, options)]
     lines += ["## Figures", "", *[f"![{name}]({name})" for name in figures], ""]
     lines += ["## Missing cells", ""]
     lines += [f"- {cell.describe()} ({cell.role})" for cell in missing] or ["None: the protocol is complete."]
