@@ -456,6 +456,18 @@ def test_the_report_compares_a_variant_of_the_method_with_every_entry(tmp_path):
     assert "## Variants" not in without  # no variant of the method in the protocol, no section
 
 
+def test_figures_give_each_entry_its_own_color_beyond_ten():
+    import matplotlib
+
+    from learners.experiments.runs import line_colors
+
+    labels = [f"learner {i}" for i in range(12)]  # the benchmark's report draws 12 entries
+    colors = line_colors(labels)
+    assert len({matplotlib.colors.to_hex(c) for c in colors.values()}) == 12  # the default cycle repeats after 10
+    default = [matplotlib.colors.to_hex(c) for c in matplotlib.rcParams["axes.prop_cycle"].by_key()["color"]]
+    assert [matplotlib.colors.to_hex(colors[label]) for label in labels[:10]] == default  # figures of up to 10 keep their colors
+
+
 def test_status_tells_the_minutes_left_at_the_last_attempts_pace(tmp_path):
     protocol = bench.read_protocol(write_protocol(tmp_path))
     cell = protocol.cells[0]

@@ -45,7 +45,7 @@ from typing import TYPE_CHECKING, Any, NamedTuple
 import numpy as np
 
 from learners.experiments import stats
-from learners.experiments.runs import ERROR_LOG, die_with_parent, plot_curves, slug, versions
+from learners.experiments.runs import ERROR_LOG, die_with_parent, line_colors, plot_curves, slug, versions
 from ma_offline_envs.data.files import contained, write_atomic
 
 if TYPE_CHECKING:
@@ -1093,6 +1093,7 @@ def plot_profiles(path: Path, protocol: Protocol, scores: Scores) -> Path | None
         return None  # no entry has runs on every task of a scope yet: no curve to draw
     thresholds = np.linspace(min(min(every), 0.0), max(max(every), 100.0), 201)
     fig, axes = plt.subplots(1, len(scopes), figsize=(6 * len(scopes), 4.5), squeeze=False)
+    colors = line_colors(scores.entries)  # one color per entry in both panels, which may draw different entries
     for ax, (name, datasets) in zip(axes[0], scopes, strict=True):
         for entry in scores.entries:
             tasks = scores.tasks(entry, datasets)
@@ -1100,8 +1101,8 @@ def plot_profiles(path: Path, protocol: Protocol, scores: Scores) -> Path | None
                 continue
             value, low, high = stats.profile_band(tasks, thresholds, **options)
             style = ":" if "[" in entry else "--" if "(" in entry else "-"
-            (line,) = ax.plot(thresholds, value, style, label=entry)
-            ax.fill_between(thresholds, low, high, color=line.get_color(), alpha=0.12)
+            ax.plot(thresholds, value, style, color=colors[entry], label=entry)
+            ax.fill_between(thresholds, low, high, color=colors[entry], alpha=0.12)
         ax.set(
             xlabel="normalized score tau", ylabel="share of runs with score > tau", ylim=(-0.02, 1.02), title=f"performance profile, {name}"
         )

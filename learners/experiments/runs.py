@@ -231,6 +231,16 @@ def output(out: Path, name: str) -> Path:
     return contained(out / name, out, "the output folder")
 
 
+def line_colors(labels: list[str]) -> dict[str, Any]:
+    """A color per label, fixed by its place in `labels` and distinct for up to 20 labels: matplotlib's default cycle
+    repeats after 10 (the 11th line took the 1st's color), and a label drawn in several panels keeps one color."""
+    import matplotlib
+
+    tab20 = matplotlib.colormaps["tab20"]
+    palette = [tab20(i) for i in range(0, 20, 2)] + [tab20(i) for i in range(1, 20, 2)]  # tab10's colors first, then their light tints
+    return {label: palette[i % len(palette)] for i, label in enumerate(dict.fromkeys(labels))}
+
+
 def plot_curves(path: Path, results: list[dict[str, Any]], labels: list[str], title: str, metric: str = "return") -> Path:
     """Mean and band (one std) over seeds per label; metric "return" (+ success panel) or "normalized"."""
     import matplotlib
@@ -243,6 +253,7 @@ def plot_curves(path: Path, results: list[dict[str, Any]], labels: list[str], ti
     column = {"return": 1, "normalized": 3}[metric]
     panels = [(axes[0, 0], column, (-np.inf, np.inf))] + ([(axes[0, 1], 2, (0.0, 1.0))] if with_success else [])
     seeds = 0
+    colors = line_colors(labels)
     for label in labels:
         curves = [r["curve"] for r in results if r["label"] == label]
         if not curves:
@@ -253,8 +264,8 @@ def plot_curves(path: Path, results: list[dict[str, Any]], labels: list[str], ti
         for ax, index, bounds in panels:
             values = np.array([[p[index] for p in c] for c in curves])
             mean, std = values.mean(axis=0), values.std(axis=0)
-            (line,) = ax.plot(steps, mean, style, marker="o", markersize=3, label=label)  # markers: a run with one evaluation shows too
-            ax.fill_between(steps, *np.clip([mean - std, mean + std], *bounds), color=line.get_color(), alpha=0.15)
+            ax.plot(steps, mean, style, color=colors[label], marker="o", markersize=3, label=label)  # markers: one evaluation shows too
+            ax.fill_between(steps, *np.clip([mean - std, mean + std], *bounds), color=colors[label], alpha=0.15)
     ylabel = "evaluated return" if metric == "return" else "normalized score (100 = ref_max_score, 0 = random)"
     axes[0, 0].set(xlabel="updates", ylabel=ylabel, title=title)
     if with_success:
