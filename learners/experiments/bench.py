@@ -404,13 +404,14 @@ def _attempt(
     protocol: Protocol, cell: Cell, store: Path, scratch: Path, deadline: float | None = None
 ) -> tuple[Path | None, str | None, str | None]:
     """(store file, None, None); (None, the error's line, None) with the traceback in the run folder's error.log; or
-    (None, None, why it was deferred) where, with its dataset loaded (built first, for minutes, where it was absent:
+    (None, None, why it was deferred) where, with its dataset ready (built first, for minutes, where it was absent:
     the projection does not count a build), the run would no longer finish by the `deadline`."""
     import ma_offline_envs
 
     try:
         if deadline is not None:
-            ma_offline_envs.load_dataset(cell.dataset, progress=False)
+            if cell.dataset not in local_datasets():
+                ma_offline_envs.load_dataset(cell.dataset, progress=False)  # builds it; `run_cell` then loads it
             left = wall_seconds_left(protocol, cell, read_store(protocol, store)[0], scratch, cpu_model())
             if not ends_by(left, time.time(), deadline):
                 return None, None, deferral(left, deadline, " once its dataset was ready")
@@ -738,15 +739,20 @@ def deadline_plan(
     return plan
 
 
-def deadline_lines(protocol: Protocol, store: Path, scratch: Path, workers: int, deadline: float) -> list[str]:
-    """`--dry-run --deadline`: the cells that would start before the deadline, when, and when each would end."""
+def local_datasets() -> set[str]:
+    """The IDs of the datasets on this machine now (a cell whose dataset is not among them builds it first)."""
     import ma_offline_envs
 
+    return {info.dataset_id for info in ma_offline_envs.list_datasets() if info.local}
+
+
+def deadline_lines(protocol: Protocol, store: Path, scratch: Path, workers: int, deadline: float) -> list[str]:
+    """`--dry-run --deadline`: the cells that would start before the deadline, when, and when each would end."""
     now = time.time()
     plan = deadline_plan(protocol, store, scratch, workers, deadline, now)
     left = len(pending_cells(protocol, store)) - len(plan)
     by = datetime.fromtimestamp(deadline).strftime("%H:%M")
-    local = {info.dataset_id for info in ma_offline_envs.list_datasets() if info.local}
+    local = local_datasets()
     lines = [f"by {by} with {workers} worker{'s' * (workers > 1)}: {len(plan)} cells start, {left} wait for a later run"]
     for cell, start, end in plan:
         build = "" if cell.dataset in local else "  (builds its dataset first, minutes not counted; it then checks the deadline again)"
